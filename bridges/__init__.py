@@ -1,0 +1,1 @@
+"""Bridges: MCAP recorder, replayer, report and figures, MAVLink."""

@@ -1,0 +1,1 @@
+"""Zenoh bus: session factory, topics, typed messages and codec, lockstep/realtime timing."""

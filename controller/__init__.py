@@ -1,0 +1,1 @@
+"""Formation controller (tasks, Jacobians, null-space laws, supervisor) and adaptation stages."""

@@ -1,0 +1,1 @@
+"""Scenario schema and loading, launcher, CLI, Zenoh config files."""

@@ -1,0 +1,1 @@
+"""Bundled scenario files (``barlift run paper`` finds ``paper.toml`` here)."""

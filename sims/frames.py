@@ -1,0 +1,109 @@
+"""Frame conversions ENU/FLU <-> NED/FRD: the one place they are defined.
+
+The bus uses world ENU (x east, y north, z up) and body FLU (forward, left, up); quaternions are
+``[w, x, y, z]`` body→world. The X-Cell model (Gavrilets) and MAVLink use world NED and body
+FRD. Every conversion between the two goes through these functions (helicopter model boundary,
+MAVLink bridge). Each map is an involution: applying it twice gives the input back.
+
+- world vector: ENU (e, n, u) <-> NED (n, e, -u)                     :func:`world_vec`
+- body vector:  FLU (f, l, u) <-> FRD (f, -l, -u)                    :func:`body_vec`
+- attitude:     q(FLU→ENU) <-> q(FRD→NED) = q_W ⊗ q ⊗ q_B            :func:`attitude`
+  with q_W the rotation ENU<->NED (π about (1, 1, 0)/√2) and q_B the rotation FLU<->FRD
+  (π about x).
+- heading:      yaw_ENU (from east, counter-clockwise) <-> yaw_NED (from north, clockwise):
+  ψ' = π/2 − ψ, wrapped to (−π, π]                                     :func:`yaw`
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+_S = math.sqrt(0.5)
+_QW = np.array([0.0, _S, _S, 0.0])  # world ENU <-> NED
+_QB = np.array([0.0, 1.0, 0.0, 0.0])  # body FLU <-> FRD
+
+
+def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product a ⊗ b of quaternions ``[w, x, y, z]``."""
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return np.array(
+        [
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ]
+    )
+
+
+def quat_to_matrix(q: np.ndarray) -> np.ndarray:
+    """Rotation matrix of a unit quaternion ``[w, x, y, z]`` (maps body to world)."""
+    w, x, y, z = np.asarray(q, dtype=float) / np.linalg.norm(q)
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def world_vec(v) -> np.ndarray:
+    """World vector ENU <-> NED (either direction): (a, b, c) -> (b, a, -c)."""
+    v = np.asarray(v, dtype=float)
+    return np.array([v[1], v[0], -v[2]])
+
+
+def body_vec(v) -> np.ndarray:
+    """Body vector FLU <-> FRD (either direction): (a, b, c) -> (a, -b, -c)."""
+    v = np.asarray(v, dtype=float)
+    return np.array([v[0], -v[1], -v[2]])
+
+
+def attitude(q) -> np.ndarray:
+    """Attitude quaternion q(FLU→ENU) <-> q(FRD→NED) (either direction), ``[w, x, y, z]``,
+    returned with w >= 0."""
+    r = quat_mul(quat_mul(_QW, np.asarray(q, dtype=float)), _QB)
+    return -r if r[0] < 0 else r
+
+
+def wrap_pi(a: float) -> float:
+    """Wrap an angle to (−π, π]."""
+    return math.pi - (math.pi - a) % (2.0 * math.pi)
+
+
+def yaw(psi: float) -> float:
+    """Heading ENU <-> NED (either direction): ψ' = π/2 − ψ, wrapped to (−π, π]."""
+    return wrap_pi(0.5 * math.pi - psi)
+
+
+def yaw_of_quaternion(q) -> float:
+    """Yaw (rad) of a ``[w, x, y, z]`` quaternion in its own world frame (z-y-x Euler)."""
+    w, x, y, z = q
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+def euler_to_quat(roll: float, pitch: float, yaw_: float) -> np.ndarray:
+    """Quaternion ``[w, x, y, z]`` of z-y-x Euler angles (yaw, then pitch, then roll)."""
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw_ / 2), math.sin(yaw_ / 2)
+    return np.array(
+        [
+            cr * cp * cy + sr * sp * sy,
+            sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy,
+        ]
+    )
+
+
+def quat_to_euler(q) -> tuple[float, float, float]:
+    """(roll, pitch, yaw) z-y-x Euler angles of a ``[w, x, y, z]`` quaternion."""
+    w, x, y, z = q
+    roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
+    return roll, pitch, math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
