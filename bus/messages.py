@@ -211,6 +211,19 @@ class NodeStatus(Msg):
     extra: dict[str, float | int | str | bool] = {}
 
 
+class ToyState(Msg):
+    """``toy/state``, ``toy/chain/{i}``: the toy mass–spring–damper's position (m) and velocity (m/s)."""
+
+    x: float
+    v: float
+
+
+class ToyForce(Msg):
+    """``toy/force``: force on the toy mass (N)."""
+
+    f: float
+
+
 #: topic template -> message type (DESIGN §3). ``viz/*`` topics are Foxglove JSON, not listed.
 TOPICS: dict[str, type] = {
     "uav/{i}/state": UavState,
@@ -228,6 +241,9 @@ TOPICS: dict[str, type] = {
     "run/events": RunEvent,
     "run/meta": RunMeta,
     "node/{name}/status": NodeStatus,
+    "toy/state": ToyState,
+    "toy/force": ToyForce,
+    "toy/chain/{i}": ToyState,
 }
 
 _PATTERNS = [
@@ -264,3 +280,25 @@ def json_schema(typ: type) -> dict:
         schema = top
     schema["title"] = schema_name(typ)
     return schema
+
+
+#: ``viz/*`` topic -> Foxglove schema name (message encoding ``json``, schema encoding
+#: ``jsonschema``; the schemas are the official ones, vendored in ``barlift/bridges/schemas``).
+FOXGLOVE_TOPICS: dict[str, str] = {"viz/scene": "foxglove.SceneUpdate", "viz/tf": "foxglove.FrameTransform"}
+
+
+def foxglove_schema(name: str) -> dict:
+    """Official Foxglove JSON Schema ``name`` (e.g. ``"foxglove.SceneUpdate"``), loaded from the
+    copy vendored in package ``barlift.bridges`` (``schemas/<name>.json``). A fresh dict per call.
+
+    Raises KeyError naming the schema and the available ones when it is not vendored.
+    """
+    import json
+    from importlib import resources
+
+    root = resources.files("barlift.bridges").joinpath("schemas")
+    f = root.joinpath(f"{name}.json")
+    if not f.is_file():
+        have = sorted(p.name[: -len(".json")] for p in root.iterdir() if p.name.endswith(".json"))
+        raise KeyError(f"Foxglove schema {name!r} is not vendored: expected one of {have}")
+    return json.loads(f.read_text(encoding="utf-8"))

@@ -30,7 +30,9 @@ Writing a node::
 
 ``self.msg(Type, **fields)`` fills ``t`` and ``k`` with the stamp being produced. Outputs listed
 in ``self.outputs`` must be returned at every step (consumers wait for them); outputs listed in
-``self.sporadic`` (events, decimated views) may be returned or not and are never waited for.
+``self.sporadic`` (events) may be returned or not and are never waited for. Outputs listed in
+``self.output_periods`` are produced only at multiples of their own period (decimation). A topic
+whose type is ``dict`` (``viz/*``, Foxglove JSON) may carry a list of dicts per step.
 ``self.event(kind, detail)`` queues a ``run/events`` message. ``__init__`` must be cheap (the
 launcher builds every node once to read its ports); compile hot code in :meth:`warmup`.
 """
@@ -60,6 +62,13 @@ class Node:
         self.outputs: dict[str, type] = {}
         #: topic -> message type; produced at some steps only (never waited for)
         self.sporadic: dict[str, type] = {"run/events": RunEvent}
+        #: output topic -> its own period (s, an integer multiple of the node period): the
+        #: output is produced only at stamps that are multiples of it (decimated outputs, e.g.
+        #: ``payload/cables``). Consumers may wait for it at that period.
+        self.output_periods: dict[str, float] = {}
+        #: set by the engine before each step in realtime mode: input topic -> age (s) of the
+        #: sample passed (inf if none yet). Empty in lockstep (inputs are never stale there).
+        self.input_age: dict[str, float] = {}
         #: stamp currently being produced (set by the engine)
         self.t_out = 0.0
         self.k_out = 0
@@ -84,6 +93,10 @@ class Node:
         Returns: outputs stamped ``t + dt`` (build them with :meth:`msg`).
         """
         raise NotImplementedError
+
+    def on_node_lost(self, name: str) -> None:
+        """Called by the engine when another node's liveliness is lost (realtime mode; in
+        lockstep the run stops instead). Controllers enter their failsafe here."""
 
     def status(self) -> dict[str, float | int | str | bool]:
         """Extra health figures for ``node/NAME/status`` (optional)."""

@@ -1,7 +1,237 @@
-"""Quadrotor adaptation stage. Owned by issue 4."""
+"""Quadrotor adaptation stage: world velocity command → rotor-speed commands (issue 4 item 4).
+
+The same interface as :class:`barlift.controller.adaptation_xcell.XCellAdaptation` (see
+:mod:`barlift.controller.adaptation`): the kinematic controller's command
+[vx, vy, vz, ψ̇] (world ENU) goes through
+
+1. **heading frame**: velocity error e = v_c − v rotated by −ψ (yaw only), proportional gains
+   per heading axis (forward, lateral, up), rotated back. The integrators stay in the world
+   frame, where the disturbances they cancel (wind, load) live, so yawing does not rotate them.
+2. **velocity loops → thrust vector**: a_d = R_z(ψ)(k_v ∘ R_z(ψ)ᵀ e) + I_v,
+   F_d = m (a_d + g ẑ) − D̂(v_c) — trim feed-forward: hover thrust m g plus the drag of the
+   commanded velocity (calm-air airspeed estimate; the integrators take the wind). The tilt of
+   F_d is limited to ``max_tilt``, its magnitude to [``thrust_min``, ``thrust_max``]·4 T_max;
+   integrators are clamped and frozen while they push further into a saturation
+   (conditional integration anti-windup).
+3. **attitude target** (``uav/i/attitude_target``): body z along F_d, heading ψ_r (integrated
+   ψ̇_c with a bounded lead over ψ), thrust |F_d| (N along body +z), yaw rate ψ̇_c.
+4. **attitude loop**: ω_d = k_att ∘ θ_e + ψ̇_c Rᵀẑ with θ_e the rotation vector of
+   q⁻¹ ⊗ q_d (body FLU), rate-limited; **rate loop**: α = k_rate ∘ (ω_d − ω) + I_ω,
+   τ = J α + ω × J ω.
+5. **mixer**: [T, τ] → rotor thrusts by the inverse allocation matrix
+   (:func:`barlift.sims.quad.allocation_matrix`), yaw torque scaled down first when a rotor
+   would leave [k_T Ω_min², k_T Ω_max²], then clipped; Ω_c = √(T_i/k_T).
+
+Gains are chosen by bandwidth separation: rate loop ≈ 12 rad/s crossover with the 50 ms
+motor lag (≈ 55° phase margin), attitude ≈ 6 rad/s, velocity ≈ 2 rad/s with a PI zero at
+0.3–0.5 rad/s.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated
 
 import msgspec
+import numpy as np
+from msgspec import Meta
+
+from barlift.sims.frames import euler_to_quat, quat_mul, quat_to_matrix, wrap_pi, yaw_of_quaternion
+from barlift.sims.quad import QuadParams, allocation_matrix, rotor_constants
+
+Vec3Pos = Annotated[list[Annotated[float, Meta(gt=0.0)]], Meta(min_length=3, max_length=3)]
+Vec3NonNeg = Annotated[list[Annotated[float, Meta(ge=0.0)]], Meta(min_length=3, max_length=3)]
+
+
+def _v3(default):
+    return msgspec.field(default_factory=lambda: list(default))
 
 
 class QuadCascadeParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
-    period: float = 0.005
+    """``[uav.N.quad_cascade]``: gains and limits of the quadrotor adaptation stage."""
+
+    k_v: Annotated[Vec3Pos, Meta(description="velocity P gains (forward, lateral, up), 1/s")] = _v3([2.2, 2.2, 3.0])
+    k_vi: Annotated[Vec3NonNeg, Meta(description="velocity I gains (world x, y, z), 1/s^2")] = _v3([0.8, 0.8, 1.5])
+    i_max: Annotated[Vec3NonNeg, Meta(description="velocity integrator limits (world), m/s^2")] = _v3([4.0, 4.0, 6.0])
+    max_tilt: Annotated[float, Meta(gt=0.0, lt=1.4, description="tilt limit of the thrust vector, rad")] = 0.6
+    thrust_min: Annotated[float, Meta(ge=0.0, lt=1.0, description="min thrust, fraction of 4 T_max")] = 0.08
+    thrust_max: Annotated[float, Meta(gt=0.0, le=1.0, description="max thrust, fraction of 4 T_max")] = 0.95
+    k_att: Annotated[Vec3Pos, Meta(description="attitude P gains (roll, pitch, yaw), 1/s")] = _v3([6.0, 6.0, 3.0])
+    max_rate: Annotated[Vec3Pos, Meta(description="body-rate command limits, rad/s")] = _v3([3.0, 3.0, 1.5])
+    k_rate: Annotated[Vec3Pos, Meta(description="rate P gains (p, q, r), 1/s")] = _v3([14.0, 14.0, 6.0])
+    k_rate_i: Annotated[Vec3NonNeg, Meta(description="rate I gains, 1/s^2")] = _v3([5.0, 5.0, 2.0])
+    rate_i_max: Annotated[Vec3NonNeg, Meta(description="rate integrator limits, rad/s^2")] = _v3([6.0, 6.0, 2.0])
+    max_yaw_lead: Annotated[float, Meta(gt=0.0, description="max heading reference lead over yaw, rad")] = 0.5
+    drag_feedforward: Annotated[bool, Meta(description="feed forward the drag of the commanded velocity")] = True
+
+    def __post_init__(self):
+        if self.thrust_min >= self.thrust_max:
+            raise ValueError(f"thrust_min ({self.thrust_min}) must be below thrust_max ({self.thrust_max})")
+
+
+def _rz(psi: float) -> np.ndarray:
+    c, s = math.cos(psi), math.sin(psi)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _conj(q: np.ndarray) -> np.ndarray:
+    return np.array([q[0], -q[1], -q[2], -q[3]])
+
+
+class QuadAdaptation:
+    """Velocity command → rotor-speed commands for :class:`barlift.sims.quad.Quad`.
+
+    Constructor: ``cascade_params`` (:class:`QuadCascadeParams`), ``vehicle_params``
+    (:class:`barlift.sims.quad.QuadParams`, the mass, inertia and rotor data it feeds forward),
+    ``rho`` (kg/m³), ``g`` (m/s²).
+    """
+
+    def __init__(self, cascade_params: QuadCascadeParams, vehicle_params: QuadParams, *, rho: float, g: float):
+        c, p = cascade_params, vehicle_params
+        self.c, self.p = c, p
+        self.g = float(g)
+        self.rho = float(rho)
+        self.m = p.mass
+        self.J = np.array(p.inertia, dtype=float)
+        self.kt, self.kq = rotor_constants(p, rho)
+        self.t_rotor_min = self.kt * p.rotor_speed_min**2
+        self.t_rotor_max = self.kt * p.rotor_speed_max**2
+        self.T_min = c.thrust_min * 4.0 * self.t_rotor_max
+        self.T_max = c.thrust_max * 4.0 * self.t_rotor_max
+        self.A_inv = np.linalg.inv(allocation_matrix(p, rho))
+        self.k_v = np.array(c.k_v)
+        self.k_vi = np.array(c.k_vi)
+        self.i_max = np.array(c.i_max)
+        self.k_att = np.array(c.k_att)
+        self.max_rate = np.array(c.max_rate)
+        self.k_rate = np.array(c.k_rate)
+        self.k_rate_i = np.array(c.k_rate_i)
+        self.rate_i_max = np.array(c.rate_i_max)
+        self.d_lin = np.array(p.drag_linear)
+        self.d_quad = 0.5 * self.rho * np.array(p.drag_area)
+        self.reset()
+
+    def reset(self) -> None:
+        """Zero the integrators; the heading reference is re-taken from the next state."""
+        self.i_v = np.zeros(3)
+        self.i_w = np.zeros(3)
+        self.psi_ref: float | None = None
+
+    def hover_rotor_speed(self) -> float:
+        """Unloaded hover rotor speed (rad/s)."""
+        return math.sqrt(self.m * self.g / (4.0 * self.kt))
+
+    def update(self, dt: float, cmd, state: dict) -> tuple[dict, dict]:
+        """One cascade step.
+
+        Inputs:
+        - ``dt``: time since the previous call (s, >= 0; 0 = evaluate without integrating).
+        - ``cmd``: (4,) [vx, vy, vz (world ENU, m/s), ψ̇ (rad/s)].
+        - ``state``: vehicle state dict (``position``, ``velocity`` world ENU; ``quaternion``
+          [w, x, y, z] body FLU→world ENU; ``angular_velocity`` body FLU; ``yaw``); other keys
+          are not used.
+
+        Returns ``(actuators, attitude_target)``: ``{"rotor_speeds": [Ω_c,1..4] rad/s}`` and
+        ``{"quaternion": [w, x, y, z] body→world, "yaw_rate": rad/s, "thrust": N along body +z}``.
+        """
+        if dt < 0:
+            raise ValueError(f"dt must be >= 0 s, got {dt}")
+        cmd = np.asarray(cmd, dtype=float).reshape(-1)
+        if cmd.shape != (4,) or not np.all(np.isfinite(cmd)):
+            raise ValueError(f"cmd: expected [vx, vy, vz, yaw_rate] (4 finite floats), got {cmd!r}")
+        v_c, r_c = cmd[:3], float(cmd[3])
+        v = np.asarray(state["velocity"], dtype=float)
+        q = np.asarray(state["quaternion"], dtype=float)
+        q = q / np.linalg.norm(q)
+        w = np.asarray(state["angular_velocity"], dtype=float)
+        psi = float(state.get("yaw", yaw_of_quaternion(q)))
+        R = quat_to_matrix(q)
+        m, g = self.m, self.g
+
+        # --- heading reference -------------------------------------------------------
+        if self.psi_ref is None:
+            self.psi_ref = psi
+        lead = wrap_pi(self.psi_ref + r_c * dt - psi)
+        lead = min(max(lead, -self.c.max_yaw_lead), self.c.max_yaw_lead)
+        self.psi_ref = wrap_pi(psi + lead)
+
+        # --- velocity loops (heading frame P, world-frame I) ---------------------------
+        e = v_c - v
+        Rz = _rz(psi)
+        a_d = Rz @ (self.k_v * (Rz.T @ e)) + self.i_v
+        F = m * (a_d + np.array([0.0, 0.0, g]))
+        if self.c.drag_feedforward:
+            vh = Rz.T @ v_c  # level-attitude body axes ≈ heading frame
+            F = F + Rz @ (self.d_lin * vh + self.d_quad * np.abs(vh) * vh)
+        # tilt limit
+        fz = max(F[2], self.T_min * math.cos(self.c.max_tilt))
+        fh = F[:2]
+        fh_max = fz * math.tan(self.c.max_tilt)
+        nh = float(np.hypot(fh[0], fh[1]))
+        tilt_sat = nh > fh_max
+        if tilt_sat:
+            fh = fh * (fh_max / nh)
+        F = np.array([fh[0], fh[1], fz])
+        Fn = float(np.linalg.norm(F))
+        T_cmd = min(max(Fn, self.T_min), self.T_max)
+        thrust_sat_hi = Fn >= self.T_max
+        thrust_sat_lo = Fn <= self.T_min
+        if thrust_sat_hi:  # keep the vertical component first: shrink the horizontal part
+            fh_ok = math.sqrt(max(self.T_max**2 - F[2] ** 2, 0.0))
+            nh = float(np.hypot(F[0], F[1]))
+            if nh > fh_ok and nh > 0:
+                F[:2] *= fh_ok / nh
+                tilt_sat = True
+            F *= min(1.0, self.T_max / float(np.linalg.norm(F)))
+
+        # anti-windup: integrate unless pushing further into a saturation
+        if dt > 0:
+            di = self.k_vi * e * dt
+            if tilt_sat or thrust_sat_hi:
+                for k in (0, 1):
+                    if di[k] * F[k] > 0:
+                        di[k] = 0.0
+            if (thrust_sat_hi and di[2] > 0) or (thrust_sat_lo and di[2] < 0):
+                di[2] = 0.0
+            self.i_v = np.clip(self.i_v + di, -self.i_max, self.i_max)
+
+        # --- attitude target --------------------------------------------------------
+        zb = F / float(np.linalg.norm(F))
+        dh = _rz(self.psi_ref).T @ zb
+        roll_d = math.atan2(-dh[1], math.hypot(dh[0], dh[2]))
+        pitch_d = math.atan2(dh[0], dh[2])
+        q_d = euler_to_quat(roll_d, pitch_d, self.psi_ref)
+        target = {"quaternion": q_d.tolist(), "yaw_rate": r_c, "thrust": T_cmd}
+
+        # --- attitude loop --------------------------------------------------------------
+        qe = quat_mul(_conj(q), q_d)
+        if qe[0] < 0:
+            qe = -qe
+        sv = float(np.linalg.norm(qe[1:]))
+        rotvec = (2.0 * math.atan2(sv, qe[0]) / sv) * qe[1:] if sv > 1e-12 else 2.0 * qe[1:]
+        w_d = self.k_att * rotvec + r_c * R.T[:, 2]
+        w_d = np.clip(w_d, -self.max_rate, self.max_rate)
+
+        # --- rate loop --------------------------------------------------------------
+        ew = w_d - w
+        alpha = self.k_rate * ew + self.i_w
+        tau = self.J * alpha + np.cross(w, self.J * w)
+
+        # --- mixer ------------------------------------------------------------------
+        T_mix = min(max(float(F @ R[:, 2]), self.T_min), self.T_max)
+        t_base = self.A_inv @ np.array([T_mix, tau[0], tau[1], 0.0])
+        t_yaw = self.A_inv @ np.array([0.0, 0.0, 0.0, tau[2]])
+        s = 1.0
+        lo, hi = self.t_rotor_min, self.t_rotor_max
+        for i in range(4):
+            if t_yaw[i] > 0 and t_base[i] + t_yaw[i] > hi:
+                s = min(s, max(0.0, (hi - t_base[i]) / t_yaw[i]))
+            elif t_yaw[i] < 0 and t_base[i] + t_yaw[i] < lo:
+                s = min(s, max(0.0, (lo - t_base[i]) / t_yaw[i]))
+        t_rot = t_base + s * t_yaw
+        mix_sat = s < 1.0 or bool(np.any(t_rot > hi) or np.any(t_rot < lo))
+        t_rot = np.clip(t_rot, lo, hi)
+        if dt > 0 and not mix_sat:
+            self.i_w = np.clip(self.i_w + self.k_rate_i * ew * dt, -self.rate_i_max, self.rate_i_max)
+        rotor_speeds = np.sqrt(t_rot / self.kt)
+        return {"rotor_speeds": rotor_speeds.tolist()}, target

@@ -1,7 +1,156 @@
-"""Static and moving point obstacles. Owned by issue 5."""
+"""Static and moving point obstacles (paper Section 6; NOTES §2.4 and §5).
+
+Each obstacle is a point whose position and velocity are analytic functions of time, so any
+number of them can be declared in a scenario (``[[env.obstacles]]``) without code:
+
+- ``static``: ξ_o(t) = position.
+- ``circle``: a horizontal circle, ξ_o(t) = center + radius·[cos φ, sin φ, 0] with
+  φ(t) = phase + direction·2π t/period; velocity radius·φ̇·[−sin φ, cos φ, 0].
+  The paper's dynamic obstacle (NOTES §2.4), ξ_o2(t) = [2cos(16πt/T) + 10, 2sin(16πt/T) − 5, 14]
+  with T = 90 s, is ``center = [10, -5, 14], radius = 2, period = 11.25`` (= T/8), phase 0,
+  direction +1.
+- ``linear``: ξ_o(t) = start + velocity·(t − t0).
+
+The paper's two obstacles in TOML::
+
+    [[env.obstacles]]
+    kind = "static"
+    position = [0.0, 0.0, 10.0]
+
+    [[env.obstacles]]
+    kind = "circle"
+    center = [10.0, -5.0, 14.0]
+    radius = 2.0
+    period = 11.25
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, Literal
 
 import msgspec
+import numpy as np
+from msgspec import Meta
+
+Vec3 = Annotated[list[float], Meta(min_length=3, max_length=3, description="3-vector, world ENU")]
+
+_FIELDS = {
+    "static": ("position",),
+    "circle": ("center", "radius", "period"),
+    "linear": ("start", "velocity"),
+}
+_OPTIONAL = {"static": (), "circle": ("phase", "direction"), "linear": ("t0",)}
+_ALL = ("position", "center", "radius", "period", "phase", "direction", "start", "velocity", "t0")
+_DEFAULTS = {"phase": 0.0, "direction": 1, "t0": 0.0}
 
 
 class ObstacleParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
-    position: list[float] = msgspec.field(default_factory=lambda: [0.0, 0.0, 0.0])
+    """One entry of ``[[env.obstacles]]``: a point obstacle, static or moving.
+
+    Fields used per ``kind`` (the others must be left out):
+    ``static``: ``position``; ``circle``: ``center``, ``radius``, ``period`` (and optionally
+    ``phase``, ``direction``); ``linear``: ``start``, ``velocity`` (and optionally ``t0``).
+    """
+
+    kind: Literal["static", "circle", "linear"] = "static"
+    name: str = ""
+    #: static: the obstacle point (m, world ENU)
+    position: Vec3 | None = None
+    #: circle: centre of the horizontal circle (m, world ENU)
+    center: Vec3 | None = None
+    radius: Annotated[float, Meta(gt=0.0, description="circle radius, m")] | None = None
+    period: Annotated[float, Meta(gt=0.0, description="time for one revolution, s")] | None = None
+    phase: Annotated[float, Meta(description="circle angle at t = 0, rad (from +x)")] | None = None
+    direction: Annotated[Literal[1, -1], Meta(description="+1 counter-clockwise, -1 clockwise (seen from above)")] | None = None
+    #: linear: position at t = t0 (m, world ENU)
+    start: Vec3 | None = None
+    #: linear: constant velocity (m/s, world ENU)
+    velocity: Vec3 | None = None
+    t0: Annotated[float, Meta(description="linear: time at which the obstacle is at start, s")] | None = None
+
+    def __post_init__(self):
+        need = _FIELDS[self.kind]
+        allowed = set(need) | set(_OPTIONAL[self.kind])
+        for f in need:
+            if getattr(self, f) is None:
+                raise ValueError(f"obstacle of kind '{self.kind}' needs '{f}' (expected fields {list(need)})")
+        for f in _ALL:
+            if f not in allowed and getattr(self, f) is not None:
+                raise ValueError(
+                    f"field '{f}' does not apply to an obstacle of kind '{self.kind}' "
+                    f"(expected {list(need) + list(_OPTIONAL[self.kind])})"
+                )
+        for f in ("position", "center", "start", "velocity", "radius", "period", "phase", "t0"):
+            v = getattr(self, f)
+            if v is None:
+                continue
+            vals = v if isinstance(v, list) else [v]
+            if not all(math.isfinite(x) for x in vals):
+                raise ValueError(f"obstacle field '{f}' must be finite, got {v}")
+
+    def get(self, field: str):
+        """Value of ``field``, with the documented default for the optional ones."""
+        v = getattr(self, field)
+        return _DEFAULTS.get(field) if v is None else v
+
+
+class Obstacles:
+    """Positions and velocities of a list of point obstacles (pure, analytic in time)."""
+
+    def __init__(self, obstacles: list[ObstacleParams]):
+        """obstacles: list of :class:`ObstacleParams` (may be empty)."""
+        self.params = list(obstacles)
+        n = len(self.params)
+        self._kind = np.array([("static", "circle", "linear").index(o.kind) for o in self.params], dtype=int)
+        self._p0 = np.zeros((n, 3))  # static position / circle centre / linear start
+        self._v = np.zeros((n, 3))  # linear velocity
+        self._r = np.zeros(n)
+        self._w = np.zeros(n)  # signed angular rate, rad/s
+        self._ph = np.zeros(n)
+        self._t0 = np.zeros(n)
+        for k, o in enumerate(self.params):
+            if o.kind == "static":
+                self._p0[k] = o.position
+            elif o.kind == "circle":
+                self._p0[k] = o.center
+                self._r[k] = o.radius
+                self._w[k] = o.get("direction") * 2.0 * math.pi / o.period
+                self._ph[k] = o.get("phase")
+            else:
+                self._p0[k] = o.start
+                self._v[k] = o.velocity
+                self._t0[k] = o.get("t0")
+
+    def __len__(self) -> int:
+        return len(self.params)
+
+    def state(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """Obstacle points at time t.
+
+        Input: t — sim time, s.
+        Returns: (positions (N, 3) m, velocities (N, 3) m/s), world ENU; N may be 0.
+        """
+        pos = self._p0.copy()
+        vel = np.zeros_like(pos)
+        circ = self._kind == 1
+        if circ.any():
+            phi = self._ph[circ] + self._w[circ] * t
+            r = self._r[circ]
+            pos[circ, 0] += r * np.cos(phi)
+            pos[circ, 1] += r * np.sin(phi)
+            vel[circ, 0] = -r * self._w[circ] * np.sin(phi)
+            vel[circ, 1] = r * self._w[circ] * np.cos(phi)
+        lin = self._kind == 2
+        if lin.any():
+            pos[lin] += self._v[lin] * (t - self._t0[lin])[:, None]
+            vel[lin] = self._v[lin]
+        return pos, vel
+
+
+def paper_obstacles(T: float = 90.0) -> list[ObstacleParams]:
+    """The paper's two obstacles (Section 6, NOTES §2.4): static [0, 0, 10] and the circling one."""
+    return [
+        ObstacleParams(kind="static", name="static", position=[0.0, 0.0, 10.0]),
+        ObstacleParams(kind="circle", name="dynamic", center=[10.0, -5.0, 14.0], radius=2.0, period=T / 8.0),
+    ]

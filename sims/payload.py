@@ -1,8 +1,781 @@
-"""Lumped-mass cables and bar (paper Table 1, models/cable_bar.md). Owned by issue 3."""
+"""Lumped-mass cables and bar: two Kelvin–Voigt chains ending in the two ends of a stiff bar.
+
+Specification: ``models/cable_bar.md``; parameters: paper Table 1 and ``paper/NOTES.md`` §3–§4.
+Owned by issue 3.
+
+Model
+-----
+Each cable c ∈ {0, 1} (UAV c+1) is a chain of ``cable_masses`` point masses of ``cable_mass``
+plus the bar-end mass (``bar_mass`` / 2), joined by ``cable_masses + 1`` Kelvin–Voigt links of
+rest length ℓ0 = ``cable_length`` / (``cable_masses`` + 1) (Table 1: 39 masses, 40 links of
+0.1 m, ℓC = 4.0 m). Link 0 joins the UAV's attachment point (kinematic: it moves with the UAV's
+reported velocity during the inner steps) to the first cable mass. The two bar ends are joined
+by one stiff Kelvin–Voigt link of rest length ℓB (the bar).
+
+Forces on every mass (world ENU, N):
+
+- gravity −m g ẑ;
+- links: f = k (ℓ − ℓ0) + c (Δv·ê) along the unit link vector ê. ``tension_only`` (default on)
+  makes cable links slack: f = max(f, 0) and f = 0 when ℓ < ℓ0 (a slack cable pushes nothing,
+  the damper of a slack link carries nothing either). The bar link always acts both ways;
+- drag, per link segment: F = −½ ρ C_d (D ℓ) |v_n| v_n, with v the air-relative velocity of the
+  segment midpoint and v_n its component normal to the segment. Axial flow is neglected (skin
+  friction is left to the linear air friction). Half of the segment's drag goes to each end;
+  the attachment-side half of link 0 is a force on the UAV and is added to the reported cable
+  force. The bar (C_d 0.82, D = ``bar_diameter``, ℓB) is split in two halves, one per end, each
+  with its own end velocity (so bar rotation is damped too);
+- linear air friction −b (v − w) on every mass (air-relative);
+- ground z = 0, cable masses (Table 1): normal = max(0, k_g·pen − c_abs·v_z) (repulsion
+  10 N/m, absorption 0.2 N·s/m), tangential viscous friction −c_f v_xy (0.02 N·s/m);
+- bar ends on the ground and on the robot platforms: stiff penalty contact
+  N = max(0, k_s pen − c_s v_rel,z) (2e5 N/m, 2e3 N·s/m) with regularised Coulomb friction
+  F_t = −μ N v_t / √(|v_t|² + ε²) (μ = 0.5, ε = 0.01 m/s), v_t relative to the surface. A
+  platform is the rectangle ``platform_length`` × ``platform_width`` (along × across the
+  heading) centred on the robot's control point at its height h_r; it moves with the robot's
+  velocity and yaw rate during the inner steps. A bar end is on a platform when it is inside
+  the rectangle and 0 < h_r − z < ``contact_depth``. Only the bar ends touch platforms (the
+  bar's radius is neglected: the end point is the contact point); cable masses touch the
+  ground only.
+
+Bar link (the spec's choice to document): a Kelvin–Voigt link of ``bar_stiffness`` = 1e6 N/m
+with damping c = 2 ζ √(k μ), μ = m_end/2 the reduced mass of the two ends, ζ = 1
+(``bar_damping_ratio``). Its axial mode (≈920 rad/s) is 7× below the cable chain's top mode, so
+it does not limit the step. Under the static load it shortens by ≈6 µm.
+
+Integration
+-----------
+Semi-implicit (symplectic) Euler, v += a h; x += v h, with forces evaluated at (x_n, v_n) and the
+attachment points / platforms at their position at t_n. One call of :meth:`Payload.step`
+runs n = round(dt_exchange / inner_dt) inner steps of h = dt_exchange / n in one compiled
+(numba) call and returns period averages. Stability and accuracy versus h (measured with
+``bench/payload.py --sweep``, Table 1 parameters, paper initial pose, static hang swung to
+α0 = 0.05 rad; reference h = 25 µs):
+
+=========  ===========================================================================
+h          result
+=========  ===========================================================================
+300 µs     unstable (blows up in < 0.1 s)
+250 µs     unstable (the top chain mode ω_max ≈ 2√(k/m) ≈ 7.0e3 rad/s gives ω h ≈ 1.74;
+           with the link damping the explicit limit falls below the undamped ω h < 2)
+200 µs     stable; pendulum period within 1e-5 of the reference, mean top force within 1e-6,
+           energy drift (damping off) 2e-4 of the swing energy over 10 s
+100 µs     stable; same figures ×½ (first-order energy error) — the default
+50 µs      stable; reference-level
+=========  ===========================================================================
+
+``inner_dt`` = 100 µs (10 inner steps per 1 ms exchange) is chosen: a factor ≥2 from the
+stability limit, so stiffer choices (bar, contact, a tension-only link snapping taut) keep a
+margin, and the slow physics (pendulum period, static forces) is already converged to < 1e-4.
+The exact figures of this machine are printed by ``bench/payload.py --sweep``.
+
+Units SI, world frame ENU (z up). Cables are indexed c = 0, 1 in arrays (UAV 1, UAV 2); robot
+platforms j = 0, 1 (robot 1, robot 2). Bar end c is the last mass of cable c.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Annotated, Literal
 
 import msgspec
+import numba
+import numpy as np
+from msgspec import Meta
+
+# --------------------------------------------------------------------------- parameters
 
 
 class PayloadParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
+    """``[payload]``: cables, bar, contacts and integration (paper Table 1; NOTES §3–§4).
+
+    Air density and gravity are not here: they come from ``[env]``.
+    """
+
     enabled: bool = True
-    initial_alpha: float = 0.0
+    initial_alpha: Annotated[
+        float, Meta(ge=-1.2, le=1.2, description="initial lateral swing α about the UAV segment line, rad")
+    ] = 0.0
+    initial_shape: Annotated[
+        Literal["static", "straight"],
+        Meta(
+            description="'static': bar at rest in the static hang under the initial attachment points "
+            "(cables stretched by the load); 'straight': cables straight and unstretched from the "
+            "attachment points to the bar ends (NOTES §4 literally; the bar then bounces)"
+        ),
+    ] = "static"
+    cable_masses: Annotated[int, Meta(ge=1, le=400, description="cable point masses per cable (Table 1: 39)")] = 39
+    cable_mass: Annotated[float, Meta(gt=0.0, description="mass of each cable point mass, kg")] = 0.0033
+    cable_length: Annotated[
+        float, Meta(gt=0.0, description="cable length ℓC, m; link rest length = ℓC/(cable_masses+1)")
+    ] = 4.0
+    cable_diameter: Annotated[float, Meta(ge=0.0, description="cable diameter, m")] = 0.004
+    cable_drag_coefficient: Annotated[float, Meta(ge=0.0, description="cable drag coefficient")] = 1.0
+    spring_rate: Annotated[float, Meta(gt=0.0, description="cable link spring rate, N/m")] = 40000.0
+    spring_damping: Annotated[float, Meta(ge=0.0, description="cable link damping (Table 1 'spring friction'), N·s/m")] = 1.0
+    tension_only: Annotated[bool, Meta(description="cable links carry tension only (slack cables push nothing)")] = True
+    bar_mass: Annotated[float, Meta(gt=0.0, description="bar mass, kg (split equally between the two ends)")] = 4.75
+    bar_length: Annotated[float, Meta(gt=0.0, description="bar length ℓB, m (Table 1 prints 0.2; NOTES §4: 2.0)")] = 2.0
+    bar_diameter: Annotated[float, Meta(ge=0.0, description="bar diameter, m (not in the paper)")] = 0.035
+    bar_drag_coefficient: Annotated[float, Meta(ge=0.0, description="bar drag coefficient")] = 0.82
+    bar_stiffness: Annotated[float, Meta(gt=0.0, description="stiffness of the bar link, N/m")] = 1.0e6
+    bar_damping_ratio: Annotated[float, Meta(ge=0.0, description="damping ratio of the bar link's axial mode")] = 1.0
+    air_friction: Annotated[float, Meta(ge=0.0, description="linear air friction on every mass, N·s/m")] = 0.002
+    ground_repulsion: Annotated[float, Meta(ge=0.0, description="ground stiffness for cable masses, N/m")] = 10.0
+    ground_absorption: Annotated[float, Meta(ge=0.0, description="ground normal damping for cable masses, N·s/m")] = 0.2
+    ground_friction: Annotated[float, Meta(ge=0.0, description="ground viscous friction for cable masses, N·s/m")] = 0.02
+    contact_stiffness: Annotated[float, Meta(ge=0.0, description="bar-end contact stiffness (ground, platforms), N/m")] = 2.0e5
+    contact_damping: Annotated[float, Meta(ge=0.0, description="bar-end contact damping, N·s/m")] = 2.0e3
+    contact_friction: Annotated[float, Meta(ge=0.0, description="bar-end Coulomb friction coefficient μ")] = 0.5
+    contact_slip_velocity: Annotated[
+        float, Meta(gt=0.0, description="regularisation ε of the Coulomb friction, m/s")
+    ] = 0.01
+    contact_depth: Annotated[
+        float, Meta(gt=0.0, description="a bar end deeper than this below a platform top is not on it, m")
+    ] = 0.1
+    platform_length: Annotated[float, Meta(gt=0.0, description="robot platform size along its heading, m")] = 0.5
+    platform_width: Annotated[float, Meta(gt=0.0, description="robot platform size across its heading, m")] = 0.4
+    inner_dt: Annotated[
+        float, Meta(gt=0.0, le=0.001, description="inner integration step, s (see sims/payload.py docstring)")
+    ] = 1.0e-4
+    cables_period: Annotated[
+        float, Meta(gt=0.0, description="period of the decimated payload/cables output, s")
+    ] = 0.1
+
+
+# --------------------------------------------------------------------------- compiled kernel
+
+# indices into the packed parameter vector
+_K, _C, _L0, _KB, _CB, _LB, _G, _KDC, _KDB, _AIR = range(10)
+_KG, _CGA, _CGF, _KS, _CS, _MU, _EPS, _DEPTH, _PHL, _PHW, _BETA, _TONLY = range(10, 22)
+_NPRM = 22
+
+
+@numba.njit(cache=True, inline="always")
+def _link(pos, vel, frc, a, b, k, c, l0, tonly, kd, wx, wy, wz, dt_out):
+    """Kelvin–Voigt link a→b (+ segment drag). Returns the link force on a (along +ê) and the
+    drag half on a (via dt_out[0:3], dt_out[3:6])."""
+    dx = pos[b, 0] - pos[a, 0]
+    dy = pos[b, 1] - pos[a, 1]
+    dz = pos[b, 2] - pos[a, 2]
+    ll = math.sqrt(dx * dx + dy * dy + dz * dz)
+    il = 1.0 / ll
+    ex = dx * il
+    ey = dy * il
+    ez = dz * il
+    dvx = vel[b, 0] - vel[a, 0]
+    dvy = vel[b, 1] - vel[a, 1]
+    dvz = vel[b, 2] - vel[a, 2]
+    f = k * (ll - l0) + c * (dvx * ex + dvy * ey + dvz * ez)
+    if tonly and (ll < l0 or f < 0.0):
+        f = 0.0
+    fx = f * ex
+    fy = f * ey
+    fz = f * ez
+    # drag of the segment at its midpoint, normal component
+    if kd > 0.0:
+        mx = 0.5 * (vel[a, 0] + vel[b, 0]) - wx
+        my = 0.5 * (vel[a, 1] + vel[b, 1]) - wy
+        mz = 0.5 * (vel[a, 2] + vel[b, 2]) - wz
+        va = mx * ex + my * ey + mz * ez
+        nx = mx - va * ex
+        ny = my - va * ey
+        nz = mz - va * ez
+        s = -0.5 * kd * ll * math.sqrt(nx * nx + ny * ny + nz * nz)
+        dt_out[0] = s * nx
+        dt_out[1] = s * ny
+        dt_out[2] = s * nz
+    else:
+        dt_out[0] = 0.0
+        dt_out[1] = 0.0
+        dt_out[2] = 0.0
+    frc[b, 0] += dt_out[0] - fx
+    frc[b, 1] += dt_out[1] - fy
+    frc[b, 2] += dt_out[2] - fz
+    dt_out[3] = fx + dt_out[0]
+    dt_out[4] = fy + dt_out[1]
+    dt_out[5] = fz + dt_out[2]
+
+
+@numba.njit(cache=True, inline="always")
+def _bar_end_contact(pos, vel, frc, i, sx, sy, sz, svx, svy, prm):
+    """Stiff penalty contact of mass i with a horizontal surface at height sz moving with
+    (svx, svy); returns the normal force (N, >= 0)."""
+    pen = sz - pos[i, 2]
+    vrz = vel[i, 2]
+    n = prm[_KS] * pen - prm[_CS] * vrz
+    if n <= 0.0:
+        return 0.0
+    vtx = vel[i, 0] - svx
+    vty = vel[i, 1] - svy
+    eps = prm[_EPS]
+    s = -prm[_MU] * n / math.sqrt(vtx * vtx + vty * vty + eps * eps)
+    frc[i, 0] += s * vtx
+    frc[i, 1] += s * vty
+    frc[i, 2] += n
+    return n
+
+
+@numba.njit(cache=True)
+def _forces(pos, vel, frc, mass, att, attv, tau, plat, wind, prm, f_att, cn, scratch):
+    """All forces at (pos, vel), attachment points att + attv·tau, platforms moved by tau.
+
+    Writes frc (N,3); f_att (2,3) = force of each cable on its UAV; cn (2, P+1) = normal
+    contact force on bar end c from platform j (last column: ground)."""
+    n = pos.shape[0]
+    nc = n // 2
+    g = prm[_G]
+    air = prm[_AIR]
+    beta = prm[_BETA]
+    wx = wind[0]
+    wy = wind[1]
+    wz = wind[2]
+    for i in range(n):
+        m = mass[i]
+        frc[i, 0] = -air * (vel[i, 0] - wx) - beta * m * vel[i, 0]
+        frc[i, 1] = -air * (vel[i, 1] - wy) - beta * m * vel[i, 1]
+        frc[i, 2] = -air * (vel[i, 2] - wz) - beta * m * vel[i, 2] - m * g
+    k = prm[_K]
+    c = prm[_C]
+    l0 = prm[_L0]
+    kd = prm[_KDC]
+    tonly = prm[_TONLY] > 0.5
+    for cb in range(2):
+        base = cb * nc
+        # link 0: attachment point (kinematic) -> first mass
+        ax = att[cb, 0] + attv[cb, 0] * tau
+        ay = att[cb, 1] + attv[cb, 1] * tau
+        az = att[cb, 2] + attv[cb, 2] * tau
+        dx = pos[base, 0] - ax
+        dy = pos[base, 1] - ay
+        dz = pos[base, 2] - az
+        ll = math.sqrt(dx * dx + dy * dy + dz * dz)
+        il = 1.0 / ll
+        ex = dx * il
+        ey = dy * il
+        ez = dz * il
+        dvx = vel[base, 0] - attv[cb, 0]
+        dvy = vel[base, 1] - attv[cb, 1]
+        dvz = vel[base, 2] - attv[cb, 2]
+        f = k * (ll - l0) + c * (dvx * ex + dvy * ey + dvz * ez)
+        if tonly and (ll < l0 or f < 0.0):
+            f = 0.0
+        dgx = 0.0
+        dgy = 0.0
+        dgz = 0.0
+        if kd > 0.0:
+            mx = 0.5 * (attv[cb, 0] + vel[base, 0]) - wx
+            my = 0.5 * (attv[cb, 1] + vel[base, 1]) - wy
+            mz = 0.5 * (attv[cb, 2] + vel[base, 2]) - wz
+            va = mx * ex + my * ey + mz * ez
+            nx = mx - va * ex
+            ny = my - va * ey
+            nz = mz - va * ez
+            s = -0.5 * kd * ll * math.sqrt(nx * nx + ny * ny + nz * nz)
+            dgx = s * nx
+            dgy = s * ny
+            dgz = s * nz
+        frc[base, 0] += dgx - f * ex
+        frc[base, 1] += dgy - f * ey
+        frc[base, 2] += dgz - f * ez
+        f_att[cb, 0] = f * ex + dgx
+        f_att[cb, 1] = f * ey + dgy
+        f_att[cb, 2] = f * ez + dgz
+        for j in range(1, nc):
+            a = base + j - 1
+            _link(pos, vel, frc, a, a + 1, k, c, l0, tonly, kd, wx, wy, wz, scratch)
+            frc[a, 0] += scratch[3]
+            frc[a, 1] += scratch[4]
+            frc[a, 2] += scratch[5]
+    # bar link (both ways) and bar drag, one half per end with its own velocity
+    a = nc - 1
+    b = n - 1
+    dx = pos[b, 0] - pos[a, 0]
+    dy = pos[b, 1] - pos[a, 1]
+    dz = pos[b, 2] - pos[a, 2]
+    ll = math.sqrt(dx * dx + dy * dy + dz * dz)
+    il = 1.0 / ll
+    ex = dx * il
+    ey = dy * il
+    ez = dz * il
+    f = prm[_KB] * (ll - prm[_LB]) + prm[_CB] * (
+        (vel[b, 0] - vel[a, 0]) * ex + (vel[b, 1] - vel[a, 1]) * ey + (vel[b, 2] - vel[a, 2]) * ez
+    )
+    frc[a, 0] += f * ex
+    frc[a, 1] += f * ey
+    frc[a, 2] += f * ez
+    frc[b, 0] -= f * ex
+    frc[b, 1] -= f * ey
+    frc[b, 2] -= f * ez
+    kdb = prm[_KDB]
+    if kdb > 0.0:
+        for e in (a, b):
+            mx = vel[e, 0] - wx
+            my = vel[e, 1] - wy
+            mz = vel[e, 2] - wz
+            va = mx * ex + my * ey + mz * ez
+            nx = mx - va * ex
+            ny = my - va * ey
+            nz = mz - va * ez
+            s = -kdb * math.sqrt(nx * nx + ny * ny + nz * nz)
+            frc[e, 0] += s * nx
+            frc[e, 1] += s * ny
+            frc[e, 2] += s * nz
+    # ground contact of cable masses (Table 1 values)
+    kg = prm[_KG]
+    cga = prm[_CGA]
+    cgf = prm[_CGF]
+    for cb in range(2):
+        for j in range(nc - 1):
+            i = cb * nc + j
+            if pos[i, 2] < 0.0:
+                nrm = -kg * pos[i, 2] - cga * vel[i, 2]
+                if nrm > 0.0:
+                    frc[i, 2] += nrm
+                frc[i, 0] -= cgf * vel[i, 0]
+                frc[i, 1] -= cgf * vel[i, 1]
+    # bar ends: ground and platforms
+    npl = plat.shape[0]
+    depth = prm[_DEPTH]
+    phl = prm[_PHL]
+    phw = prm[_PHW]
+    for cb in range(2):
+        e = a if cb == 0 else b
+        for j in range(npl + 1):
+            cn[cb, j] = 0.0
+        ez_ = pos[e, 2]
+        if ez_ < 0.0:
+            cn[cb, npl] = _bar_end_contact(pos, vel, frc, e, 0.0, 0.0, 0.0, 0.0, 0.0, prm)
+        for j in range(npl):
+            h = plat[j, 2]
+            if ez_ < h and ez_ > h - depth:
+                cx = plat[j, 0] + plat[j, 4] * tau
+                cy = plat[j, 1] + plat[j, 5] * tau
+                th = plat[j, 3] + plat[j, 6] * tau
+                om = plat[j, 6]
+                rx = pos[e, 0] - cx
+                ry = pos[e, 1] - cy
+                ct = math.cos(th)
+                st = math.sin(th)
+                lx = ct * rx + st * ry
+                ly = -st * rx + ct * ry
+                if abs(lx) <= phl and abs(ly) <= phw:
+                    cn[cb, j] = _bar_end_contact(
+                        pos, vel, frc, e, cx, cy, h, plat[j, 4] - om * ry, plat[j, 5] + om * rx, prm
+                    )
+
+
+@numba.njit(cache=True)
+def _integrate(pos, vel, frc, mass, minv, nsteps, h, att, attv, plat, wind, prm, f_sum, cn_sum, cn_last, f_tmp, cn_tmp, scratch):
+    """nsteps semi-implicit Euler steps of h (s). Accumulates f_sum (2,3) and cn_sum (2,P+1);
+    cn_last = contact normal forces at the last evaluated step."""
+    n = pos.shape[0]
+    for c in range(2):
+        for d in range(3):
+            f_sum[c, d] = 0.0
+    for c in range(2):
+        for j in range(cn_sum.shape[1]):
+            cn_sum[c, j] = 0.0
+    for s in range(nsteps):
+        _forces(pos, vel, frc, mass, att, attv, s * h, plat, wind, prm, f_tmp, cn_tmp, scratch)
+        for c in range(2):
+            for d in range(3):
+                f_sum[c, d] += f_tmp[c, d]
+            for j in range(cn_sum.shape[1]):
+                cn_sum[c, j] += cn_tmp[c, j]
+        for i in range(n):
+            mi = minv[i] * h
+            vx = vel[i, 0] + frc[i, 0] * mi
+            vy = vel[i, 1] + frc[i, 1] * mi
+            vz = vel[i, 2] + frc[i, 2] * mi
+            vel[i, 0] = vx
+            vel[i, 1] = vy
+            vel[i, 2] = vz
+            pos[i, 0] += vx * h
+            pos[i, 1] += vy * h
+            pos[i, 2] += vz * h
+    for c in range(2):
+        for j in range(cn_sum.shape[1]):
+            cn_last[c, j] = cn_tmp[c, j]
+
+
+# --------------------------------------------------------------------------- model
+
+
+@dataclass
+class PayloadOutputs:
+    """Outputs of one exchange period (world ENU, SI). Arrays are fresh copies.
+
+    attach_force: (2,3) N, force of cable c on UAV c+1, averaged over the period (link 0 force
+        plus the attachment-side half of link 0's drag), acting at ``attach_point``.
+    attach_point: (2,3) m, attachment points at the end of the period.
+    bar_ends, bar_end_velocities: (2,3) m, m/s (bar end c = end of cable c).
+    bar_center: (3,) m. bar_yaw = atan2(Δy, Δx), bar_pitch = asin(Δz/|Δ|), Δ = end 2 − end 1 (rad).
+    alpha, alpha_dot: lateral pendular angle (rad) and rate (rad/s), NOTES §3.
+    contact_force: (2, P) N, period-averaged normal force of platform j on bar end c.
+    in_contact: (2, P) bool, bar end c on platform j at the last inner step.
+    ground_force: (2,) N, period-averaged ground normal force on each bar end.
+    cables: (2, M+1, 3) m, each cable's attachment point then its masses (last = bar end).
+    """
+
+    attach_force: np.ndarray
+    attach_point: np.ndarray
+    bar_ends: np.ndarray
+    bar_end_velocities: np.ndarray
+    bar_center: np.ndarray
+    bar_yaw: float
+    bar_pitch: float
+    alpha: float
+    alpha_dot: float
+    contact_force: np.ndarray
+    in_contact: np.ndarray
+    ground_force: np.ndarray
+    cables: np.ndarray
+
+
+def _as(name: str, x, shape: tuple[int, ...]) -> np.ndarray:
+    a = np.asarray(x, dtype=np.float64)
+    if a.shape != shape:
+        raise ValueError(f"{name}: expected an array of shape {shape}, got {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{name}: expected finite values, got {a.tolist()}")
+    return a
+
+
+def swing_angle(ref_pos, ref_vel, bar_ends, bar_vel) -> tuple[float, float]:
+    """α and α̇ of NOTES §3: m = midpoint of the reference points (UAVs), c = bar centre,
+    r = c − m, γ2 = atan2 of the reference x-y segment, e⊥ = [sγ2, −cγ2, 0],
+    α = atan2(r·e⊥, −r·ẑ). α̇ from the exact derivative with ṙ and γ̇2. Shapes (2,3); rad, rad/s."""
+    p = np.asarray(ref_pos, dtype=float)
+    v = np.asarray(ref_vel, dtype=float)
+    be = np.asarray(bar_ends, dtype=float)
+    bv = np.asarray(bar_vel, dtype=float)
+    r = 0.5 * (be[0] + be[1]) - 0.5 * (p[0] + p[1])
+    rd = 0.5 * (bv[0] + bv[1]) - 0.5 * (v[0] + v[1])
+    dx, dy = p[1, 0] - p[0, 0], p[1, 1] - p[0, 1]
+    ddx, ddy = v[1, 0] - v[0, 0], v[1, 1] - v[0, 1]
+    q = dx * dx + dy * dy
+    g2 = math.atan2(dy, dx)
+    g2d = (dx * ddy - dy * ddx) / q if q > 1e-12 else 0.0
+    s, c = math.sin(g2), math.cos(g2)
+    a = r[0] * s - r[1] * c
+    b = -r[2]
+    ad = rd[0] * s - rd[1] * c + g2d * (r[0] * c + r[1] * s)
+    bd = -rd[2]
+    den = a * a + b * b
+    alpha = math.atan2(a, b)
+    alpha_dot = (ad * b - a * bd) / den if den > 1e-12 else 0.0
+    return alpha, alpha_dot
+
+
+def _rotate(p: np.ndarray, origin: np.ndarray, u: np.ndarray, th: float) -> np.ndarray:
+    """Rodrigues rotation of points p (N,3) by th about the line origin + s·u (u unit)."""
+    r = p - origin
+    c, s = math.cos(th), math.sin(th)
+    return origin + r * c + np.cross(u, r) * s + np.outer(r @ u, u) * (1.0 - c)
+
+
+class Payload:
+    """Two lumped-mass cables and a bar (see module docstring).
+
+    ``Payload(params, *, rho, g)``: params a :class:`PayloadParams`; rho air density (kg/m³) and
+    g gravity (m/s²) from ``[env]``. Call :meth:`reset` before :meth:`step`.
+
+    State: ``pos``, ``vel`` (N,3) with N = 2 (M + 1), M = ``cable_masses``; rows
+    c (M+1) .. c (M+1) + M are cable c's masses from the top, the last being bar end c.
+    """
+
+    def __init__(self, params: PayloadParams | None = None, *, rho: float, g: float):
+        p = params if params is not None else PayloadParams()
+        if not (rho > 0.0 and g > 0.0):
+            raise ValueError(f"rho and g: expected positive values, got rho={rho}, g={g}")
+        self.params = p
+        self.rho = float(rho)
+        self.g = float(g)
+        self.nc = p.cable_masses + 1  # masses per chain (cable masses + bar end)
+        self.n = 2 * self.nc
+        self.l0 = p.cable_length / self.nc
+        m_end = 0.5 * p.bar_mass
+        mass = np.full(self.n, p.cable_mass)
+        mass[self.nc - 1] = m_end
+        mass[self.n - 1] = m_end
+        self.mass = mass
+        self.minv = 1.0 / mass
+        mu = 0.5 * m_end
+        prm = np.zeros(_NPRM)
+        prm[_K] = p.spring_rate
+        prm[_C] = p.spring_damping
+        prm[_L0] = self.l0
+        prm[_KB] = p.bar_stiffness
+        prm[_CB] = 2.0 * p.bar_damping_ratio * math.sqrt(p.bar_stiffness * mu)
+        prm[_LB] = p.bar_length
+        prm[_G] = self.g
+        prm[_KDC] = 0.5 * self.rho * p.cable_drag_coefficient * p.cable_diameter
+        prm[_KDB] = 0.5 * self.rho * p.bar_drag_coefficient * p.bar_diameter * 0.5 * p.bar_length
+        prm[_AIR] = p.air_friction
+        prm[_KG] = p.ground_repulsion
+        prm[_CGA] = p.ground_absorption
+        prm[_CGF] = p.ground_friction
+        prm[_KS] = p.contact_stiffness
+        prm[_CS] = p.contact_damping
+        prm[_MU] = p.contact_friction
+        prm[_EPS] = p.contact_slip_velocity
+        prm[_DEPTH] = p.contact_depth
+        prm[_PHL] = 0.5 * p.platform_length
+        prm[_PHW] = 0.5 * p.platform_width
+        prm[_BETA] = 0.0
+        prm[_TONLY] = 1.0 if p.tension_only else 0.0
+        self.prm = prm
+        self.pos = np.zeros((self.n, 3))
+        self.vel = np.zeros((self.n, 3))
+        self.attach = np.zeros((2, 3))
+        self.attach_vel = np.zeros((2, 3))
+        self.t = 0.0
+        # preallocated work arrays
+        self._frc = np.zeros((self.n, 3))
+        self._f_sum = np.zeros((2, 3))
+        self._f_tmp = np.zeros((2, 3))
+        self._scratch = np.zeros(6)
+        self._no_plat = np.zeros((0, 7))
+        self._zero3 = np.zeros(3)
+        self._cn = {}
+
+    # ---------------------------------------------------------------- set-up
+    def warmup(self) -> None:
+        """Compile the kernel (cached on disk by numba)."""
+        pos, vel = self.pos.copy(), self.vel.copy()
+        att = self.attach.copy()
+        self.reset(np.array([[0.0, -2.0, 10.0], [0.0, 2.0, 10.0]]), shape="straight")
+        self.step(1e-3, self.attach, np.zeros((2, 3)))
+        self.pos[:], self.vel[:], self.attach[:] = pos, vel, att
+
+    def _cn_bufs(self, npl: int):
+        b = self._cn.get(npl)
+        if b is None:
+            b = (np.zeros((2, npl + 1)), np.zeros((2, npl + 1)), np.zeros((2, npl + 1)))
+            self._cn[npl] = b
+        return b
+
+    def default_bar_ends(self, attach) -> np.ndarray:
+        """Bar ends (2,3) for straight unstretched cables: the bar horizontal, centred below the
+        attachment midpoint, along the attachment segment's x-y direction, at the depth where the
+        shorter cable is exactly ℓC (h = √(ℓC² − (d−ℓB)²/4) for equal heights, NOTES §4)."""
+        att = _as("attach", attach, (2, 3))
+        p = self.params
+        dxy = att[1, :2] - att[0, :2]
+        d = float(np.hypot(*dxy))
+        u = dxy / d if d > 1e-9 else np.array([0.0, 1.0])
+        off = 0.5 * abs(d - p.bar_length)
+        if off >= p.cable_length:
+            raise ValueError(
+                f"attach: UAV attachment points {d:.3f} m apart cannot hold a bar of {p.bar_length} m "
+                f"on cables of {p.cable_length} m"
+            )
+        h = math.sqrt(p.cable_length**2 - off**2)
+        mxy = 0.5 * (att[0, :2] + att[1, :2])
+        zc = min(att[0, 2], att[1, 2]) - h
+        ends = np.zeros((2, 3))
+        ends[0, :2] = mxy - 0.5 * p.bar_length * u
+        ends[1, :2] = mxy + 0.5 * p.bar_length * u
+        ends[:, 2] = zc
+        return ends
+
+    def reset(
+        self,
+        attach,
+        bar_ends=None,
+        *,
+        shape: str = "straight",
+        alpha: float = 0.0,
+        velocity=None,
+        wind=None,
+        settle_time: float = 10.0,
+        settle_rate: float | None = None,
+    ) -> None:
+        """Set the initial state.
+
+        attach: (2,3) m, attachment points (world ENU), held still while building the shape.
+        bar_ends: (2,3) m, bar ends for the straight shape (default :meth:`default_bar_ends`).
+        shape: ``"straight"`` — cable masses evenly spaced on straight lines from the attachment
+            points to the bar ends, at rest; ``"static"`` — then relaxed to the static hang
+            (:meth:`settle`, under ``wind`` (3,) m/s if given).
+        alpha: rad, then the whole shape is rotated about the attachment line so that the bar
+            swings sideways by α (NOTES §3 sign: positive towards e⊥ = [sγ2, −cγ2, 0]).
+        velocity: (3,) m/s, uniform initial velocity of every mass (default zero).
+        settle_time (s), settle_rate (1/s): relaxation for ``"static"`` (see :meth:`settle`).
+        """
+        att = _as("attach", attach, (2, 3))
+        ends = self.default_bar_ends(att) if bar_ends is None else _as("bar_ends", bar_ends, (2, 3))
+        if shape not in ("straight", "static"):
+            raise ValueError(f"shape: expected 'straight' or 'static', got {shape!r}")
+        self.attach = att.copy()
+        self.attach_vel = np.zeros((2, 3))
+        nc = self.nc
+        s = (np.arange(nc) + 1.0) / nc
+        for c in range(2):
+            self.pos[c * nc : (c + 1) * nc] = att[c] + s[:, None] * (ends[c] - att[c])
+        self.vel[:] = 0.0
+        self.t = 0.0
+        if shape == "static":
+            self.settle(settle_time, rate=settle_rate, wind=wind)
+        if alpha != 0.0:
+            u = att[1] - att[0]
+            nu = np.linalg.norm(u)
+            if nu < 1e-9:
+                raise ValueError("attach: the two attachment points coincide; alpha needs a segment line")
+            u = u / nu
+            # rotating by +θ about u moves −ẑ towards u × (−ẑ) = −e⊥ (for a horizontal u)
+            self.pos[:] = _rotate(self.pos, att[0], u, -float(alpha))
+        if velocity is not None:
+            self.vel[:] = _as("velocity", velocity, (3,))
+
+    def settle(self, duration: float = 10.0, *, rate: float | None = None, wind=None, platforms=None) -> None:
+        """Relax to static equilibrium under the current (fixed) attachment points by dynamic
+        relaxation: the normal dynamics plus a mass-proportional damping −β m v (β = ``rate``,
+        default 2·√(g/ℓC), critical for the slowest pendulum mode) for ``duration`` s; then the
+        velocities are zeroed. The equilibrium is the model's own (β vanishes at rest)."""
+        beta = 2.0 * math.sqrt(self.g / self.params.cable_length) if rate is None else float(rate)
+        self.prm[_BETA] = beta
+        try:
+            att_v = np.zeros((2, 3))
+            n = max(1, int(round(duration / 0.01)))
+            for _ in range(n):
+                self.step(0.01, self.attach, att_v, platforms, wind, advance_attach=False)
+        finally:
+            self.prm[_BETA] = 0.0
+        self.vel[:] = 0.0
+        self.t = 0.0
+
+    # ---------------------------------------------------------------- stepping
+    def inner_steps(self, dt: float) -> tuple[int, float]:
+        """Number of inner steps and their length for an exchange period dt (s)."""
+        n = max(1, int(round(dt / self.params.inner_dt)))
+        return n, dt / n
+
+    def step(
+        self,
+        dt: float,
+        attach_pos,
+        attach_vel,
+        platforms=None,
+        wind=None,
+        *,
+        ref_pos=None,
+        ref_vel=None,
+        advance_attach: bool = True,
+    ) -> PayloadOutputs:
+        """Advance by one exchange period dt (s).
+
+        attach_pos: (2,3) m, attachment points at the start of the period (world ENU).
+        attach_vel: (2,3) m/s, their velocity, held constant through the inner steps.
+        platforms: (P,7) or None — per robot j: top centre x, y (m), top height h_r (m),
+            heading (rad, ENU from +x), velocity x, y (m/s), yaw rate (rad/s); held constant
+            through the period.
+        wind: (3,) m/s, uniform wind (world ENU), or None for still air.
+        ref_pos, ref_vel: (2,3) points defining the UAV segment for α (NOTES §3: the UAV
+            positions and velocities); default the attachment points.
+        Returns :class:`PayloadOutputs` (period averages, and the state at t + dt).
+        """
+        if not dt > 0.0:
+            raise ValueError(f"dt: expected a positive exchange period in s, got {dt}")
+        att = _as("attach_pos", attach_pos, (2, 3))
+        attv = _as("attach_vel", attach_vel, (2, 3))
+        if platforms is None:
+            plat = self._no_plat
+        else:
+            plat = np.ascontiguousarray(platforms, dtype=np.float64)
+            if plat.ndim != 2 or plat.shape[1] != 7:
+                raise ValueError(f"platforms: expected shape (P, 7), got {plat.shape}")
+        w = self._zero3 if wind is None else _as("wind", wind, (3,))
+        n, h = self.inner_steps(dt)
+        cn_sum, cn_last, cn_tmp = self._cn_bufs(plat.shape[0])
+        _integrate(
+            self.pos, self.vel, self._frc, self.mass, self.minv, n, h, att, attv, plat, w, self.prm,
+            self._f_sum, cn_sum, cn_last, self._f_tmp, cn_tmp, self._scratch,
+        )
+        if not np.isfinite(self.pos[0, 0] + self.pos[-1, 2]):
+            raise FloatingPointError(
+                f"payload integration diverged at t={self.t:.4f} s (inner_dt={h:g} s): reduce inner_dt"
+            )
+        self.t += dt
+        end_att = att + attv * dt if advance_attach else att.copy()
+        self.attach = end_att
+        self.attach_vel = attv.copy()
+        f_avg = self._f_sum / n
+        cn_avg = cn_sum / n
+        rp = end_att if ref_pos is None else _as("ref_pos", ref_pos, (2, 3))
+        rv = attv if ref_vel is None else _as("ref_vel", ref_vel, (2, 3))
+        return self._outputs(f_avg, cn_avg, cn_last, rp, rv)
+
+    def _outputs(self, f_avg, cn_avg, cn_last, ref_pos, ref_vel) -> PayloadOutputs:
+        nc = self.nc
+        ends = self.pos[[nc - 1, self.n - 1]].copy()
+        ev = self.vel[[nc - 1, self.n - 1]].copy()
+        dl = ends[1] - ends[0]
+        L = float(np.linalg.norm(dl))
+        alpha, alpha_dot = swing_angle(ref_pos, ref_vel, ends, ev)
+        cables = np.empty((2, nc + 1, 3))
+        cables[:, 0] = self.attach
+        cables[0, 1:] = self.pos[:nc]
+        cables[1, 1:] = self.pos[nc:]
+        return PayloadOutputs(
+            attach_force=f_avg.copy(),
+            attach_point=self.attach.copy(),
+            bar_ends=ends,
+            bar_end_velocities=ev,
+            bar_center=0.5 * (ends[0] + ends[1]),
+            bar_yaw=math.atan2(dl[1], dl[0]),
+            bar_pitch=math.asin(max(-1.0, min(1.0, dl[2] / L))),
+            alpha=alpha,
+            alpha_dot=alpha_dot,
+            contact_force=cn_avg[:, :-1].copy(),
+            in_contact=cn_last[:, :-1] > 0.0,
+            ground_force=cn_avg[:, -1].copy(),
+            cables=cables,
+        )
+
+    def outputs(self, platforms=None, wind=None, *, ref_pos=None, ref_vel=None) -> PayloadOutputs:
+        """Outputs of the current state without stepping (instantaneous forces)."""
+        plat = self._no_plat if platforms is None else np.ascontiguousarray(platforms, dtype=np.float64)
+        w = self._zero3 if wind is None else _as("wind", wind, (3,))
+        cn_sum, cn_last, cn_tmp = self._cn_bufs(plat.shape[0])
+        _forces(self.pos, self.vel, self._frc, self.mass, self.attach, self.attach_vel, 0.0, plat, w,
+                self.prm, self._f_tmp, cn_tmp, self._scratch)
+        rp = self.attach if ref_pos is None else _as("ref_pos", ref_pos, (2, 3))
+        rv = self.attach_vel if ref_vel is None else _as("ref_vel", ref_vel, (2, 3))
+        return self._outputs(self._f_tmp.copy(), cn_tmp.copy(), cn_tmp.copy(), rp, rv)
+
+    # ---------------------------------------------------------------- diagnostics
+    def link_lengths(self) -> np.ndarray:
+        """(2, M+1) m: lengths of each cable's links, from the attachment down."""
+        nc = self.nc
+        out = np.empty((2, nc))
+        for c in range(2):
+            pts = np.vstack([self.attach[c], self.pos[c * nc : (c + 1) * nc]])
+            out[c] = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+        return out
+
+    def energy(self) -> float:
+        """Total mechanical energy, J: kinetic + gravitational (z = 0 datum) + elastic energy of
+        the cable links (tension-only: only stretched links store energy) and of the bar link.
+        Contact penalty energy is not included (use it away from contacts)."""
+        p = self.params
+        ke = 0.5 * float(np.sum(self.mass * np.sum(self.vel**2, axis=1)))
+        pe = self.g * float(np.sum(self.mass * self.pos[:, 2]))
+        st = self.link_lengths() - self.l0
+        if p.tension_only:
+            st = np.maximum(st, 0.0)
+        ee = 0.5 * p.spring_rate * float(np.sum(st**2))
+        lb = float(np.linalg.norm(self.pos[-1] - self.pos[self.nc - 1]))
+        ee += 0.5 * p.bar_stiffness * (lb - p.bar_length) ** 2
+        return ke + pe + ee
+
+    def bar_compression(self) -> float:
+        """Spring force of the bar link, N (positive = compressed)."""
+        lb = float(np.linalg.norm(self.pos[-1] - self.pos[self.nc - 1]))
+        return self.params.bar_stiffness * (self.params.bar_length - lb)
+
+    @property
+    def suspended_mass(self) -> float:
+        """Bar plus all cable masses, kg."""
+        return float(np.sum(self.mass))

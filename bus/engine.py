@@ -1,0 +1,504 @@
+"""Timing engines: lockstep and realtime execution of nodes over a transport (DESIGN §4).
+
+Lockstep rule. Every period is an integer number of base ticks. A node publishes its outputs
+for t = 0 from its initial state. To advance from t to t + P_n it takes, for each input, the
+producer's sample stamped s(t) = ⌊t / P_p⌋·P_p (the largest multiple of the producer's period
+<= t), then publishes its outputs stamped t + P_n. Each edge therefore delays by at most one
+producer period and the result depends only on the scenario and seed, never on scheduling.
+There is no coordinator in the step loop: each node keeps, per input, the samples keyed by
+stamp and waits only for the one it needs; a producer publishes a stamp only if some consumer
+(or the recorder) will ever need it — stamp s of a topic of period P_p is needed by a consumer
+of period P_c iff a multiple of P_c lies in [s, s + P_p).
+
+Realtime rule. Each node steps on the wall clock at its period with the latest sample of each
+input; input ages (sim time of the step minus the sample's stamp) and deadline misses are
+measured and published in ``node/NAME/status``.
+
+:class:`ProcessEngine` runs the nodes of one process (all of them with ``--inproc``) in a single
+thread; a :class:`Transport` carries their messages (:class:`LocalTransport` in memory, or
+:class:`barlift.bus.zenoh_transport.ZenohTransport`).
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from dataclasses import dataclass, field
+
+from . import codec
+from .messages import NodeStatus, RunEvent
+from .node import Node
+
+
+def ticks_of(seconds: float, tick: float, what: str) -> int:
+    """Seconds -> integer ticks; raises ValueError naming ``what`` if not a multiple."""
+    n = seconds / tick
+    r = round(n)
+    if r < 1 or abs(n - r) > 1e-6 * max(1.0, n):
+        raise ValueError(f"{what}: {seconds} s is not a positive integer multiple of the tick {tick} s")
+    return r
+
+
+def stamp_for(t: int, period: int) -> int:
+    """Stamp (ticks) of the producer sample a step starting at ``t`` uses."""
+    return (t // period) * period
+
+
+def needed(s: int, p_prod: int, p_cons: int) -> bool:
+    """Is the sample stamped ``s`` of a producer of period ``p_prod`` ever used by a consumer
+    of period ``p_cons``?  (a multiple of p_cons in [s, s + p_prod))"""
+    return -(-s // p_cons) * p_cons < s + p_prod
+
+
+@dataclass
+class NodeSpec:
+    """Ports and period of a node, as the plan sees them."""
+
+    name: str
+    period: int
+    inputs: dict[str, type]
+    outputs: dict[str, type]
+    output_periods: dict[str, int]
+    sporadic: dict[str, type]
+
+    def topic_period(self, topic: str) -> int:
+        return self.output_periods.get(topic, self.period)
+
+
+@dataclass
+class Plan:
+    """The node graph of a run: who produces each topic at which period, who consumes it."""
+
+    tick: float
+    end: int
+    nodes: dict[str, NodeSpec]
+    producers: dict[str, tuple[str, int]] = field(default_factory=dict)
+    consumers: dict[str, list[tuple[str, int]]] = field(default_factory=dict)
+    #: topic -> recorder period in ticks (the recorder is a consumer of every topic it records)
+    record: dict[str, int] = field(default_factory=dict)
+
+    @classmethod
+    def build(cls, nodes: dict[str, Node], periods: dict[str, float], tick: float, duration: float) -> Plan:
+        specs = {}
+        for name, node in nodes.items():
+            p = ticks_of(periods[name], tick, f"nodes.{name}.period")
+            ops = {}
+            for topic, sec in node.output_periods.items():
+                po = ticks_of(sec, tick, f"nodes.{name}: period of output {topic}")
+                if po % p:
+                    raise ValueError(f"nodes.{name}: period of output {topic} must be a multiple of the node period")
+                ops[topic] = po
+            specs[name] = NodeSpec(name, p, dict(node.inputs), dict(node.outputs), ops, dict(node.sporadic))
+        plan = cls(tick=tick, end=int(round(duration / tick)), nodes=specs)
+        for name, sp in specs.items():
+            for topic in sp.outputs:
+                if topic in plan.producers:
+                    raise ValueError(f"topic {topic!r} is produced by two nodes: {plan.producers[topic][0]} and {name}")
+                plan.producers[topic] = (name, sp.topic_period(topic))
+        for name, sp in specs.items():
+            for topic in sp.inputs:
+                plan.consumers.setdefault(topic, []).append((name, sp.period))
+        return plan
+
+    def set_recording(self, period: float, periods: dict[str, float], exclude: list[str]) -> None:
+        """Record every produced topic at most every ``period`` s (0 = every sample), with
+        per-topic-glob overrides; ``exclude`` globs are not recorded."""
+        from fnmatch import fnmatch
+
+        self.record = {}
+        for topic, (_, pp) in self.producers.items():
+            if any(fnmatch(topic, g) for g in exclude):
+                continue
+            sec = period
+            for g, v in periods.items():
+                if fnmatch(topic, g):
+                    sec = v
+            self.record[topic] = max(pp, int(round(sec / self.tick)) if sec > 0 else pp)
+
+    def topic_needed(self, topic: str, s: int) -> bool:
+        pp = self.producers[topic][1]
+        if topic in self.record and needed(s, pp, self.record[topic]):
+            return True
+        return any(needed(s, pp, pc) for _, pc in self.consumers.get(topic, ()))
+
+
+class Transport:
+    """Carries messages between the nodes of a process and the rest of the run."""
+
+    def attach(self, engine: ProcessEngine) -> None:
+        self.engine = engine
+
+    def publish(self, topic: str, stamp: int, msg, periodic: bool) -> None:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        pass
+
+
+class LocalTransport(Transport):
+    """In-memory bus: same semantics as Zenoh (encode → decode, validation, drop and count)."""
+
+    def __init__(self, sink=None):
+        #: optional callable(topic, stamp, data_bytes) — the recorder
+        self.sink = sink
+
+    def publish(self, topic, stamp, msg, periodic):
+        data = codec.encode(msg)
+        self.engine.deliver(topic, stamp, data)
+        if self.sink is not None:
+            self.sink(topic, stamp, data)
+
+
+class Runner:
+    """One node inside a :class:`ProcessEngine`."""
+
+    def __init__(self, node: Node, plan: Plan, engine: ProcessEngine):
+        self.node = node
+        self.spec = plan.nodes[node.name]
+        self.plan = plan
+        self.engine = engine
+        self.P = self.spec.period
+        self.t = 0  # stamp of the last outputs produced (ticks)
+        self.end = plan.end
+        self.started = False
+        self.done = False
+        # input topic -> producer period (None: no producer)
+        self.in_periods = {tp: plan.producers[tp][1] if tp in plan.producers else None for tp in self.spec.inputs}
+        self.buf: dict[str, dict[int, object]] = {tp: {} for tp in self.spec.inputs}
+        self.latest: dict[str, object] = {}
+        self.dropped: dict[str, int] = {}
+        self.steps = 0
+        self.wall_total = 0.0
+        self.wall_max = 0.0
+        self.misses = 0
+        self.age_max: dict[str, float] = {}
+        node.mode = engine.mode
+
+    # -- lockstep ------------------------------------------------------------------------
+    def wants(self, topic: str, s: int) -> bool:
+        pp = self.in_periods.get(topic)
+        if pp is None:
+            return False
+        if self.engine.mode == "realtime":
+            return True
+        return needed(s, pp, self.P) and s >= stamp_for(self.t, pp)
+
+    def missing(self) -> list[tuple[str, int]]:
+        """Inputs (topic, stamp) the next lockstep step still waits for."""
+        return [
+            (tp, stamp_for(self.t, pp))
+            for tp, pp in self.in_periods.items()
+            if pp is not None and stamp_for(self.t, pp) not in self.buf[tp]
+        ]
+
+    def ready(self) -> bool:
+        for tp, pp in self.in_periods.items():
+            if pp is not None and stamp_for(self.t, pp) not in self.buf[tp]:
+                return False
+        return True
+
+    def gather_lockstep(self) -> dict:
+        inputs = {}
+        for tp, pp in self.in_periods.items():
+            inputs[tp] = None if pp is None else self.buf[tp][stamp_for(self.t, pp)]
+        return inputs
+
+    def prune(self) -> None:
+        for tp, pp in self.in_periods.items():
+            if pp is None:
+                continue
+            keep = stamp_for(self.t, pp)
+            b = self.buf[tp]
+            for s in [s for s in b if s < keep]:
+                del b[s]
+
+    # -- realtime ------------------------------------------------------------------------
+    def gather_realtime(self) -> dict:
+        t = self.t * self.plan.tick
+        inputs, ages = {}, {}
+        for tp in self.spec.inputs:
+            m = self.latest.get(tp)
+            inputs[tp] = m
+            age = math.inf if m is None else max(0.0, t - m.t)
+            ages[tp] = age
+            if m is not None:
+                self.age_max[tp] = max(self.age_max.get(tp, 0.0), age)
+        self.node.input_age = ages
+        return inputs
+
+    # -- stepping ------------------------------------------------------------------------
+    def _publish(self, outs: dict, stamp: int) -> None:
+        eng = self.engine
+        for ev in self.node.take_events():
+            eng.publish_event(ev, stamp)
+        for topic in self.spec.outputs:
+            po = self.spec.topic_period(topic)
+            if stamp % po:
+                continue
+            if topic not in outs:
+                raise RuntimeError(f"node {self.node.name} did not produce its output {topic} at t = {stamp * self.plan.tick}")
+            eng.transport.publish(topic, stamp, outs[topic], True) if eng.publish_wanted(topic, stamp) else None
+        for topic, msg in outs.items():
+            if topic in self.spec.sporadic and topic != "run/events":
+                eng.transport.publish(topic, stamp, msg, False)
+
+    def start(self) -> None:
+        n = self.node
+        n.t_out, n.k_out = 0.0, 0
+        outs = n.initial()
+        self._publish(outs, 0)
+        self.started = True
+        if self.t + self.P > self.end:
+            self.done = True
+
+    def step(self, inputs: dict) -> None:
+        n = self.node
+        t_next = self.t + self.P
+        n.t_out = t_next * self.plan.tick
+        n.k_out = t_next // self.P
+        w0 = time.perf_counter()
+        outs = n.step(self.t * self.plan.tick, self.P * self.plan.tick, inputs)
+        w = time.perf_counter() - w0
+        self.wall_total += w
+        self.wall_max = max(self.wall_max, w)
+        self.steps += 1
+        self.t = t_next
+        self._publish(outs, t_next)
+        if self.t + self.P > self.end:
+            self.done = True
+
+    def status(self) -> NodeStatus:
+        tick = self.plan.tick
+        return NodeStatus(
+            t=self.t * tick,
+            k=self.t // self.P,
+            node=self.node.name,
+            dropped=sum(self.dropped.values()),
+            dropped_by_topic=dict(self.dropped),
+            input_age=dict((k, v) for k, v in self.node.input_age.items() if math.isfinite(v)),
+            input_age_max=dict(self.age_max),
+            deadline_misses=self.misses,
+            steps=self.steps,
+            wall_per_step=self.wall_total / self.steps if self.steps else 0.0,
+            wall_per_step_max=self.wall_max,
+            extra=dict(self.node.status()),
+        )
+
+
+class Abort(RuntimeError):
+    """The run was aborted (a node was lost, Ctrl-C, or the launcher asked)."""
+
+
+class ProcessEngine:
+    """Runs the nodes of one process, in lockstep or realtime, single-threaded."""
+
+    def __init__(self, nodes: list[Node], plan: Plan, transport: Transport, *, mode: str = "lockstep",
+                 rt_factor: float = 0.0, stop_after_settled: float = 0.0, status_interval: float = 0.5):
+        self.mode = mode
+        self.plan = plan
+        self.rt_factor = rt_factor
+        self.stop_after_settled = stop_after_settled
+        self.status_interval = status_interval
+        self.cond = threading.Condition()
+        self.transport = transport
+        self.runners = [Runner(n, plan, self) for n in nodes]
+        self.by_topic: dict[str, list[Runner]] = {}
+        for r in self.runners:
+            for tp in r.spec.inputs:
+                self.by_topic.setdefault(tp, []).append(r)
+        self.abort_reason: str | None = None
+        self.t0_wall: float | None = None
+        self.events: list[RunEvent] = []
+        self.on_event = None  # callable(RunEvent) for the launcher
+        transport.attach(self)
+
+    # -- delivery (any thread) -------------------------------------------------------------
+    def deliver(self, topic: str, stamp: int | None, data: bytes) -> None:
+        """A message arrived for ``topic`` (from the local bus or Zenoh)."""
+        if topic == "run/events":
+            self._deliver_event(data)
+        runners = self.by_topic.get(topic)
+        if not runners:
+            return
+        with self.cond:
+            wanting = [r for r in runners if stamp is None or r.wants(topic, stamp)]
+            if not wanting:
+                return
+            try:
+                msg = codec.decode(topic, data)
+            except codec.DecodeError:
+                for r in runners:
+                    r.dropped[topic] = r.dropped.get(topic, 0) + 1
+                return
+            if stamp is None:
+                stamp = int(round(msg.t / self.plan.tick))
+                wanting = [r for r in wanting if r.wants(topic, stamp)]
+            for r in wanting:
+                if self.mode == "realtime":
+                    old = r.latest.get(topic)
+                    if old is None or msg.t >= old.t:
+                        r.latest[topic] = msg
+                else:
+                    r.buf[topic][stamp] = msg
+            self.cond.notify_all()
+
+    def _deliver_event(self, data: bytes) -> None:
+        try:
+            ev = codec.decode("run/events", data)
+        except codec.DecodeError:
+            return
+        self.handle_event(ev)
+
+    def handle_event(self, ev: RunEvent) -> None:
+        with self.cond:
+            self.events.append(ev)
+            if ev.kind == "settled" and self.stop_after_settled > 0:
+                new_end = int(round(ev.t / self.plan.tick)) + int(round(self.stop_after_settled / self.plan.tick))
+                self.set_end(new_end)
+            self.cond.notify_all()
+        if self.on_event:
+            self.on_event(ev)
+
+    def set_end(self, end: int) -> None:
+        if end < self.plan.end:
+            self.plan.end = end
+        for r in self.runners:
+            r.end = min(r.end, end)
+            if r.started and r.t + r.P > r.end:
+                r.done = True
+
+    def publish_wanted(self, topic: str, stamp: int) -> bool:
+        return self.mode == "realtime" or self.plan.topic_needed(topic, stamp)
+
+    def publish_event(self, ev: RunEvent, stamp: int) -> None:
+        self.transport.publish("run/events", stamp, ev, False)
+
+    def abort(self, reason: str) -> None:
+        with self.cond:
+            if self.abort_reason is None:
+                self.abort_reason = reason
+            self.cond.notify_all()
+
+    def node_lost(self, name: str) -> None:
+        """Another node's liveliness was lost."""
+        if self.mode == "realtime":
+            for r in self.runners:
+                r.node.on_node_lost(name)
+        else:
+            self.abort(f"node {name} lost")
+
+    # -- status ----------------------------------------------------------------------------
+    def publish_status(self) -> None:
+        for r in self.runners:
+            st = r.status()
+            self.transport.publish(f"node/{r.node.name}/status", r.t, st, False)
+
+    def progress(self) -> float:
+        """Sim time (s) reached by the slowest unfinished node of this process."""
+        ts = [r.t for r in self.runners if not r.done] or [r.t for r in self.runners] or [0]
+        return min(ts) * self.plan.tick
+
+    def waiting_for(self) -> str:
+        parts = []
+        for r in self.runners:
+            if not r.done:
+                miss = r.missing()
+                if miss:
+                    parts.append(f"{r.node.name} waits for " + ", ".join(f"{tp}@{s * self.plan.tick:.3f}s" for tp, s in miss))
+        return "; ".join(parts)
+
+    # -- main loop -------------------------------------------------------------------------
+    def start(self, t0_wall: float | None = None) -> None:
+        self.t0_wall = t0_wall if t0_wall is not None else time.time()
+        for r in self.runners:
+            r.start()
+
+    def run(self, t0_wall: float | None = None, on_progress=None) -> None:
+        """Run every node of this process to the end. Raises :class:`Abort` on abort."""
+        for r in self.runners:
+            r.node.warmup()
+        self.start(t0_wall)
+        if self.mode == "realtime":
+            self._run_realtime(on_progress)
+        else:
+            self._run_lockstep(on_progress)
+        self.publish_status()
+
+    def _check_abort(self) -> None:
+        if self.abort_reason is not None:
+            raise Abort(self.abort_reason)
+
+    def _run_lockstep(self, on_progress) -> None:
+        next_status = time.monotonic() + self.status_interval
+        runners = self.runners
+        while True:
+            self._check_abort()
+            with self.cond:
+                best = None
+                for r in runners:
+                    if not r.done and r.ready() and (best is None or r.t < best.t):
+                        best = r
+                if best is None:
+                    if all(r.done for r in runners):
+                        break
+                    self.cond.wait(0.05)
+                    inputs = None
+                else:
+                    inputs = best.gather_lockstep()
+            if best is not None:
+                if self.rt_factor > 0:
+                    due = self.t0_wall + best.t * self.plan.tick / self.rt_factor
+                    delay = due - time.time()
+                    if delay > 0:
+                        time.sleep(delay)
+                best.step(inputs)
+                with self.cond:
+                    best.prune()
+            now = time.monotonic()
+            if now >= next_status:
+                next_status = now + self.status_interval
+                self.publish_status()
+                if on_progress:
+                    on_progress(self)
+
+    def _run_realtime(self, on_progress) -> None:
+        tick = self.plan.tick
+        next_status = time.monotonic() + self.status_interval
+        while True:
+            self._check_abort()
+            pending = [r for r in self.runners if not r.done]
+            if not pending:
+                break
+            r = min(pending, key=lambda x: x.t + x.P)
+            due = self.t0_wall + r.t * tick  # the step from r.t starts at wall time t0 + r.t
+            now = time.time()
+            if due > now:
+                with self.cond:
+                    self.cond.wait(min(due - now, 0.05))
+                continue
+            late = now - due
+            if late > r.P * tick:
+                # more than one period late: count the missed deadlines and skip ahead
+                skip = int(late / (r.P * tick))
+                r.misses += skip
+                r.t = min(r.t + skip * r.P, (r.end // r.P) * r.P)
+                if r.t + r.P > r.end:
+                    r.done = True
+                    continue
+            with self.cond:
+                inputs = r.gather_realtime()
+            r.step(inputs)
+            mono = time.monotonic()
+            if mono >= next_status:
+                next_status = mono + self.status_interval
+                self.publish_status()
+                if on_progress:
+                    on_progress(self)
+
+    def close(self) -> None:
+        for r in self.runners:
+            try:
+                r.node.close()
+            except Exception:  # noqa: BLE001 - closing must reach every node
+                pass

@@ -1,0 +1,99 @@
+"""``autopilot`` node: the adaptation stage of UAV i on the bus (DESIGN §2, issue 4 items 4–5).
+
+Params: ``index`` (int, 1-based UAV index i; vehicle ``[uav.i]``), ``cmd_topic`` (default
+``uav/{i}/cmd_vel``).
+
+Inputs: ``cmd_topic`` (:class:`UavCmdVel`, world velocity command and yaw rate),
+``uav/{i}/state`` (:class:`UavState`).
+Outputs: ``uav/{i}/actuators`` (:class:`UavActuators`), ``uav/{i}/attitude_target``
+(:class:`UavAttitudeTarget`).
+
+No command yet: zero velocity command (the velocity integrators hold the position). No state
+yet (realtime start): the previous outputs (trim at t = 0). ``[uav.i] model = "kinematic"``
+needs no autopilot and is refused.
+
+The t = 0 outputs are the cascade evaluated (``dt = 0``, no integration) on the vehicle's
+initial state, so the vehicle starts at its trim.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from barlift.bus.messages import UavActuators, UavAttitudeTarget, UavCmdVel, UavState
+from barlift.bus.node import Node
+from barlift.controller.adaptation import make_adaptation
+from barlift.sims.uav_node import node_index
+from barlift.sims.vehicles import make_vehicle
+
+_ACT_FIELDS = frozenset(f for f in UavActuators.__struct_fields__ if f not in ("t", "k"))
+_STATE_FIELDS = ("position", "velocity", "quaternion", "angular_velocity", "yaw", "acceleration", "rotor_speed",
+                 "attach_point", "attach_velocity")
+
+
+def state_dict(msg: UavState) -> dict:
+    """Vehicle state dict (the adaptation-stage input) from a ``uav/i/state`` message; optional
+    fields the producer left out stay None, except ``acceleration`` (zeros)."""
+    d = {f: getattr(msg, f) for f in _STATE_FIELDS}
+    if d["acceleration"] is None:
+        d["acceleration"] = [0.0, 0.0, 0.0]
+    return d
+
+
+class AutopilotNode(Node):
+    """Adaptation stage (:func:`barlift.controller.adaptation.make_adaptation`) of UAV i."""
+
+    kind = "autopilot"
+    default_period = 0.005
+
+    def __init__(self, name, scenario, params=None):
+        super().__init__(name, scenario, params)
+        self.index = i = node_index(name, scenario, self.params, {"index", "cmd_topic"})
+        self.cfg = scenario.uav[str(i)]
+        if self.cfg.model == "kinematic":
+            raise ValueError(
+                f"nodes.{name}: uav.{i}.model = 'kinematic' integrates its command itself and takes no "
+                f"autopilot; remove the node or set nodes.{name}.enabled = false"
+            )
+        self.cmd_topic = str(self.params.get("cmd_topic", f"uav/{i}/cmd_vel"))
+        self.state_topic = f"uav/{i}/state"
+        self.act_topic = f"uav/{i}/actuators"
+        self.target_topic = f"uav/{i}/attitude_target"
+        self.inputs = {self.cmd_topic: UavCmdVel, self.state_topic: UavState}
+        self.outputs = {self.act_topic: UavActuators, self.target_topic: UavAttitudeTarget}
+        self.adaptation = None
+        self._last: tuple[dict, dict] | None = None
+        self._zero = np.zeros(4)
+
+    def _messages(self, act: dict, tgt: dict) -> dict:
+        bad = set(act) - _ACT_FIELDS
+        if bad:
+            raise ValueError(f"adaptation stage returned unknown actuator field(s) {sorted(bad)}; "
+                             f"expected some of {sorted(_ACT_FIELDS)}")
+        fields = {k: ([float(x) for x in v] if k == "rotor_speeds" else float(v)) for k, v in act.items()}
+        return {
+            self.act_topic: self.msg(UavActuators, **fields),
+            self.target_topic: self.msg(
+                UavAttitudeTarget,
+                quaternion=[float(x) for x in tgt["quaternion"]],
+                yaw_rate=float(tgt["yaw_rate"]),
+                thrust=float(tgt["thrust"]),
+            ),
+        }
+
+    def initial(self):
+        env = self.scenario.env
+        self.adaptation = make_adaptation(self.cfg, env)
+        st0 = make_vehicle(self.cfg, env).state()
+        self._last = self.adaptation.update(0.0, self._zero, st0)
+        return self._messages(*self._last)
+
+    def step(self, t, dt, inputs):
+        if self.adaptation is None:
+            self.initial()
+        st = inputs.get(self.state_topic)
+        if st is not None:
+            c = inputs.get(self.cmd_topic)
+            cmd = self._zero if c is None else np.array([*c.velocity, c.yaw_rate], dtype=float)
+            self._last = self.adaptation.update(dt, cmd, state_dict(st))
+        return self._messages(*self._last)

@@ -1,0 +1,160 @@
+"""``barlift`` command line (DESIGN §6).
+
+    barlift run [SCENARIO] [--mode lockstep|realtime] [--inproc] [--record RUN.mcap]
+                [--duration S] [--rt-factor X] [--set KEY=VALUE]...
+    barlift report RUN.mcap [--out DIR] [--json]
+    barlift replay RUN.mcap [--speed X]
+    barlift node NAME [SCENARIO] --run-id ID [--connect EP | --zenoh-config F]
+    barlift check SCENARIO
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+from pathlib import Path
+
+from . import scenario as scn
+
+
+def _load(args) -> tuple[scn.Scenario, str]:
+    overrides = list(args.set or [])
+    if getattr(args, "duration", None) is not None:
+        overrides.append(f"run.duration={args.duration}")
+    if getattr(args, "mode", None):
+        overrides.append(f'run.mode="{args.mode}"')
+    return scn.load(args.scenario, overrides)
+
+
+def cmd_check(args) -> int:
+    sc, _ = _load(args)
+    from .build import make_plan
+
+    plan, nodes, periods = make_plan(sc)
+    print(f"{args.scenario or 'paper'}: valid; {len(nodes)} nodes, {sc.run.duration} s {sc.run.mode}")
+    for name, n in nodes.items():
+        print(f"  {name:12s} {type(n).__name__:22s} {periods[name] * 1000:7.1f} ms  in: {', '.join(n.inputs) or '-'}")
+    return 0
+
+
+def cmd_run(args) -> int:
+    sc, text = _load(args)
+    from .launcher import run_scenario
+
+    record = args.record
+    tmp = None
+    if not record:
+        tmp = tempfile.TemporaryDirectory(prefix="barlift-run-")
+        record = str(Path(tmp.name) / "run.mcap")
+    res = run_scenario(sc, text, record=record, inproc=args.inproc, rt_factor=args.rt_factor or 0.0,
+                       quiet=args.quiet)
+    print(f"\nrun {res.run_id}: {'completed' if res.ok else 'FAILED'}: sim {res.sim_time:.2f} s in "
+          f"{res.wall_time:.2f} s wall ({res.rtf:.2f}x real time)", file=sys.stderr)
+    if not res.ok:
+        print(f"error: {res.reason}", file=sys.stderr)
+    if args.record:
+        print(f"recording: {args.record}", file=sys.stderr)
+    try:
+        from barlift.bridges import report
+
+        if report.has_mission(record):
+            print(report.format_table(report.compute_metrics(record)))
+    except Exception as e:  # noqa: BLE001 - the table is a summary; the run's status stands
+        print(f"(no metrics table: {e})", file=sys.stderr)
+    if tmp:
+        tmp.cleanup()
+    return 0 if res.ok else 1
+
+
+def cmd_report(args) -> int:
+    from barlift.bridges import report
+
+    argv = [args.recording] + (["--out", args.out] if args.out else []) + (["--json"] if args.json else [])
+    return report.main(argv)
+
+
+def cmd_replay(args) -> int:
+    from barlift.bridges import replay
+
+    return replay.main([args.recording, "--speed", str(args.speed)] + (["--connect", args.connect] if args.connect else []))
+
+
+def cmd_node(args) -> int:
+    import json
+
+    from .build import make_plan
+    from .worker import run_worker
+
+    sc, text = _load(args)
+    make_plan(sc)
+    doc = {
+        "run_id": args.run_id,
+        "scenario": text,
+        "processes": {f"external-{args.name}": [args.name]},
+        "connect": [args.connect] if args.connect else [],
+        "zenoh_config": args.zenoh_config,
+        "shm": sc.deploy.shm,
+        "mode": sc.run.mode,
+    }
+    if args.everyone:
+        doc["processes"].update({p: [] for p in json.loads(args.everyone)})
+    return run_worker(doc, f"external-{args.name}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="barlift", description="Co-simulation of cooperative aerial transport.")
+    sub = ap.add_subparsers(dest="cmd", required=True)
+
+    def common(p, scenario_optional=True):
+        p.add_argument("scenario", nargs="?" if scenario_optional else None, default=None,
+                       help="scenario file or bundled name (default: paper)")
+        p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario key")
+
+    p = sub.add_parser("run", help="run a scenario")
+    common(p)
+    p.add_argument("--mode", choices=["lockstep", "realtime"])
+    p.add_argument("--inproc", action="store_true", help="all nodes in one process")
+    p.add_argument("--record", metavar="RUN.mcap")
+    p.add_argument("--duration", type=float)
+    p.add_argument("--rt-factor", type=float, default=0.0, help="pace lockstep to X times real time")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("check", help="validate a scenario")
+    common(p)
+    p.set_defaults(func=cmd_check)
+
+    p = sub.add_parser("report", help="metrics and figures from a recording")
+    p.add_argument("recording")
+    p.add_argument("--out")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_report)
+
+    p = sub.add_parser("replay", help="republish a recording on the bus")
+    p.add_argument("recording")
+    p.add_argument("--speed", type=float, default=1.0)
+    p.add_argument("--connect", help="Zenoh endpoint to connect to (default: listen on loopback)")
+    p.set_defaults(func=cmd_replay)
+
+    p = sub.add_parser("node", help="run one node of a scenario (multi-host)")
+    p.add_argument("name")
+    common(p)
+    p.add_argument("--run-id", required=True)
+    p.add_argument("--connect", help="launcher endpoint, e.g. tcp/127.0.0.1:7447")
+    p.add_argument("--zenoh-config")
+    p.add_argument("--everyone", help=argparse.SUPPRESS)
+    p.set_defaults(func=cmd_node)
+
+    args = ap.parse_args(argv)
+    try:
+        return args.func(args)
+    except scn.ScenarioError as e:
+        print(f"barlift: scenario refused: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

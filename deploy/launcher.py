@@ -1,0 +1,472 @@
+"""Launcher: runs a scenario's nodes as processes (or in-process), records, and supervises.
+
+Multi-process (default, one process per node unless ``[deploy] processes`` groups them): the
+launcher opens a Zenoh peer session listening on a loopback port, writes the run plan, starts
+one worker per process (``python -m barlift.deploy.worker``), waits until every node's
+liveliness token is up and the start barrier has passed, sends ``start`` and then only watches:
+progress (sim time, real-time factor, stage), child processes and liveliness tokens. A node
+whose process exits or whose token disappears before it reported ``done`` stops the run within
+``[deploy] loss_timeout`` (1 s by default), is named in the error, and the exit status is
+non-zero. The recorder lives in the launcher's process and is closed on every exit path.
+Ctrl-C (SIGINT) and SIGTERM stop everything the same way. No worker outlives the launcher
+(parent-death signal) and no Zenoh shared-memory segment created by the run is left behind.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import glob
+import json
+import os
+import secrets
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import zenoh
+
+import barlift
+from barlift.bus import codec
+from barlift.bus.engine import Abort, LocalTransport, ProcessEngine
+from barlift.bus.messages import RunEvent, RunMeta
+from barlift.bus.session import free_port, key, make_config
+from barlift.bus.zenoh_transport import Barrier, ZenohTransport
+
+from .build import LAUNCHER, make_plan, process_map
+from .scenario import Scenario
+from .worker import LAUNCHER_TOKEN
+
+
+@dataclass
+class RunResult:
+    ok: bool
+    reason: str = ""
+    sim_time: float = 0.0
+    wall_time: float = 0.0
+    events: list = field(default_factory=list)
+    record_path: str | None = None
+    failsafe: bool = False
+    lost: list = field(default_factory=list)
+    run_id: str = ""
+
+    @property
+    def rtf(self) -> float:
+        return self.sim_time / self.wall_time if self.wall_time > 0 else 0.0
+
+
+class Progress:
+    """Progress line: sim time, real-time factor, stage."""
+
+    def __init__(self, duration: float, quiet: bool = False, stream=None):
+        self.duration = duration
+        self.quiet = quiet
+        self.stream = stream or sys.stderr
+        self.t_wall0 = time.time()
+        self.last = 0.0
+        self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
+
+    def show(self, sim_t: float, stage: str = "", force: bool = False) -> None:
+        if self.quiet:
+            return
+        now = time.time()
+        every = 0.5 if self.tty else 10.0
+        if not force and now - self.last < every:
+            return
+        self.last = now
+        wall = now - self.t_wall0
+        rtf = sim_t / wall if wall > 0 else 0.0
+        line = f"t = {sim_t:7.2f} / {self.duration:.1f} s   {rtf:6.2f}x real time   stage: {stage or '-'}"
+        if self.tty:
+            print("\r" + line, end="", file=self.stream, flush=True)
+        else:
+            print(line, file=self.stream, flush=True)
+
+    def close(self) -> None:
+        if self.tty and not self.quiet:
+            print(file=self.stream)
+
+
+def _shm_segments() -> set[str]:
+    return set(glob.glob("/dev/shm/*zenoh*"))
+
+
+class Launcher:
+    """One run of a scenario. ``run()`` returns a :class:`RunResult`."""
+
+    def __init__(self, sc: Scenario, text: str, *, record: str | None = None, inproc: bool = False,
+                 mode: str | None = None, rt_factor: float = 0.0, quiet: bool = False,
+                 external: list[str] | None = None, zenoh_config: str | None = None):
+        self.sc = sc
+        self.text = text
+        self.record_path = record
+        self.inproc = inproc
+        self.mode = mode or sc.run.mode
+        self.rt_factor = rt_factor
+        self.quiet = quiet
+        self.external = list(external or [])
+        self.zenoh_config = zenoh_config or sc.deploy.zenoh_config or None
+        self.run_id = sc.run.run_id or secrets.token_hex(4)
+        self.plan, self.nodes, _ = make_plan(sc)
+        self.procs = process_map(sc, list(self.nodes), inproc)
+        self.events: list[RunEvent] = []
+        self.stage = ""
+        self.lock = threading.Lock()
+        self.recorder = None
+        self._stop_reason: str | None = None
+        self.progress_t = 0.0
+
+    # -- shared pieces ---------------------------------------------------------------------
+    def _meta(self) -> RunMeta:
+        return RunMeta(scenario=self.text, seed=self.sc.run.seed, version=barlift.__version__, mode=self.mode,
+                       started=_dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"), run_id=self.run_id)
+
+    def _open_recorder(self):
+        if self.record_path:
+            from barlift.bridges.recorder import Recorder
+
+            self.recorder = Recorder(self.record_path, self.plan, self._meta())
+
+    def _on_event(self, ev: RunEvent) -> None:
+        with self.lock:
+            self.events.append(ev)
+        if ev.kind == "settled" and self.sc.run.stop_after_settled > 0:
+            end = int(round(ev.t / self.plan.tick)) + int(round(self.sc.run.stop_after_settled / self.plan.tick))
+            if end < self.plan.end:
+                self.plan.end = end
+        if not self.quiet and ev.kind not in ("stop",):
+            print(f"[t = {ev.t:8.3f} s] event {ev.kind} from {ev.node or '?'}: {ev.detail}", file=sys.stderr)
+
+    def _stage(self) -> str:
+        rec = self.recorder
+        st = getattr(rec, "last_status", None) if rec else None
+        return getattr(st, "stage", "") if st is not None else self.stage
+
+    def _failsafe(self) -> bool:
+        return any(e.kind == "failsafe" for e in self.events)
+
+    def _request_stop(self, signum, frame) -> None:
+        self._stop_reason = "interrupted (SIGINT)" if signum == signal.SIGINT else f"terminated (signal {signum})"
+
+    # -- run -------------------------------------------------------------------------------
+    def run(self) -> RunResult:
+        old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+        if threading.current_thread() is threading.main_thread():
+            for s in old:
+                signal.signal(s, self._request_stop)
+        shm_before = _shm_segments()
+        self._open_recorder()
+        t_wall0 = time.time()
+        try:
+            if set(self.procs) == {LAUNCHER} and not self.external:
+                res = self._run_inproc()
+            else:
+                res = self._run_multiprocess()
+        finally:
+            if self.recorder is not None:
+                self.recorder.close()
+            if threading.current_thread() is threading.main_thread():
+                for s, h in old.items():
+                    signal.signal(s, h)
+            for seg in _shm_segments() - shm_before:
+                try:
+                    os.unlink(seg)
+                except OSError:
+                    pass
+        res.wall_time = time.time() - t_wall0
+        res.events = list(self.events)
+        res.record_path = self.record_path
+        res.failsafe = self._failsafe()
+        res.run_id = self.run_id
+        if res.failsafe and res.ok:
+            res.ok = False
+            res.reason = res.reason or "the run ended in failsafe"
+        return res
+
+    def _run_inproc(self) -> RunResult:
+        sink = self.recorder.put if self.recorder else None
+        transport = LocalTransport(sink=sink)
+        engine = ProcessEngine(list(self.nodes.values()), self.plan, transport, mode=self.mode,
+                               rt_factor=self.rt_factor, stop_after_settled=self.sc.run.stop_after_settled)
+        engine.on_event = self._on_event
+        prog = Progress(self.sc.run.duration, self.quiet)
+
+        def on_progress(eng):
+            if self._stop_reason:
+                eng.abort(self._stop_reason)
+            prog.show(eng.progress(), self._stage())
+
+        try:
+            engine.run(on_progress=on_progress)
+        except Abort as e:
+            return RunResult(False, str(e), sim_time=engine.progress())
+        finally:
+            engine.close()
+            prog.show(engine.progress(), self._stage(), force=True)
+            prog.close()
+        return RunResult(True, sim_time=self.plan.end * self.plan.tick)
+
+    def _run_multiprocess(self) -> RunResult:
+        port = free_port()
+        endpoint = f"tcp/127.0.0.1:{port}"
+        if self.zenoh_config:
+            cfg = make_config(config_file=self.zenoh_config, shm=self.sc.deploy.shm)
+            connect = []
+        else:
+            cfg = make_config(listen=[endpoint], shm=self.sc.deploy.shm)
+            connect = [endpoint]
+        session = zenoh.open(cfg)
+        run_id = self.run_id
+        tmp = tempfile.TemporaryDirectory(prefix="barlift-")
+        children: dict[str, subprocess.Popen] = {}
+        logs: dict[str, Path] = {}
+        done: set[str] = set()
+        lost: list[str] = []
+        node_proc = {n: p for p, ns in self.procs.items() for n in ns}
+        for n in self.external:
+            node_proc[n] = f"external-{n}"
+        everyone = sorted(set(self.procs) | {f"external-{n}" for n in self.external})
+        local_nodes = [self.nodes[n] for n in self.procs.get(LAUNCHER, [])]
+        engine = None
+        prog = Progress(self.sc.run.duration, self.quiet)
+        status_t: dict[str, float] = {}
+        rec = self.recorder
+        prefix = f"barlift/{run_id}/"
+
+        def on_data(sample: zenoh.Sample) -> None:
+            topic = str(sample.key_expr)[len(prefix):]
+            if topic.startswith("_"):
+                return
+            try:
+                data = sample.payload.to_bytes()
+                stamp = codec.unpack_stamp(sample.attachment)
+                if topic == "run/events":
+                    self._on_event(codec.decode(topic, data))
+                elif topic.startswith("node/"):
+                    st = codec.decode(topic, data)
+                    status_t[st.node] = st.t
+                if rec is not None:
+                    rec.put(topic, stamp, data)
+            except Exception:  # noqa: BLE001 - never let a bad sample kill the Zenoh thread
+                pass
+
+        def on_done(sample: zenoh.Sample) -> None:
+            proc = str(sample.key_expr).rsplit("/", 1)[-1]
+            with self.lock:
+                done.add(proc)
+            if rec is not None:
+                outs = set()
+                for n in self.procs.get(proc, []) or ([proc[len("external-"):]] if proc.startswith("external-") else []):
+                    if n in self.plan.nodes:
+                        outs |= set(self.plan.nodes[n].outputs)
+                rec.producer_done(outs)
+
+        def on_alive(sample: zenoh.Sample) -> None:
+            who = str(sample.key_expr).rsplit("/", 1)[-1]
+            if sample.kind == zenoh.SampleKind.DELETE and who != LAUNCHER_TOKEN:
+                with self.lock:
+                    if node_proc.get(who) not in done and who not in lost:
+                        lost.append(who)
+                alive_now.discard(who)
+            elif sample.kind == zenoh.SampleKind.PUT:
+                alive_now.add(who)
+
+        alive_now: set[str] = set()
+        subs = [
+            session.declare_subscriber(f"{prefix}**", on_data, allowed_origin=zenoh.Locality.REMOTE),
+            session.declare_subscriber(key(run_id, "_ctl/done/*"), on_done),
+            session.liveliness().declare_subscriber(key(run_id, "_alive/*"), on_alive, history=True),
+        ]
+        ctl = session.declare_publisher(key(run_id, "_ctl/run"))
+        token = session.liveliness().declare_token(key(run_id, f"_alive/{LAUNCHER_TOKEN}"))
+        if local_nodes:
+            for n in local_nodes:
+                n.warmup()
+            sink = rec.put if rec else None
+            transport = ZenohTransport(session, run_id, shm=self.sc.deploy.shm)
+            engine = ProcessEngine(local_nodes, self.plan, transport, mode=self.mode, rt_factor=self.rt_factor,
+                                   stop_after_settled=self.sc.run.stop_after_settled)
+            if sink:
+                orig = transport.publish
+
+                def publish(topic, stamp, msg, periodic, _orig=orig):
+                    _orig(topic, stamp, msg, periodic)
+                    sink(topic, stamp, codec.encode(msg))
+
+                transport.publish = publish
+            engine.on_event = self._on_event
+            local_tokens = [session.liveliness().declare_token(key(run_id, f"_alive/{n.name}")) for n in local_nodes]
+        else:
+            local_tokens = []
+        plan_doc = {
+            "run_id": run_id,
+            "scenario": self.text,
+            "processes": {p: ns for p, ns in self.procs.items()},
+            "connect": connect,
+            "shm": self.sc.deploy.shm,
+            "mode": self.mode,
+            "rt_factor": self.rt_factor,
+            "zenoh_config": self.zenoh_config,
+            "start_timeout": self.sc.deploy.start_timeout,
+        }
+        plan_file = Path(tmp.name) / "plan.json"
+        plan_file.write_text(json.dumps(plan_doc))
+        from .worker import set_parent_death_signal
+
+        def fail(reason: str) -> RunResult:
+            ctl_abort = session.declare_publisher(key(run_id, "_ctl/abort"))
+            ctl_abort.put(reason.encode())
+            if rec is not None:
+                t = min(status_t.values()) if status_t else 0.0
+                stamp = int(t / self.plan.tick)
+                for n in lost:
+                    ev = RunEvent(t=stamp * self.plan.tick, k=0, kind="node_lost", detail=reason, node=n)
+                    self.events.append(ev)
+                    rec.put("run/events", stamp, codec.encode(ev))
+                rec.plan.end = max(stamp, 0)
+            return RunResult(False, reason, sim_time=min(status_t.values()) if status_t else 0.0, lost=list(lost))
+
+        result: RunResult | None = None
+        try:
+            for proc, names in self.procs.items():
+                if proc == LAUNCHER:
+                    continue
+                log = Path(tmp.name) / f"{proc}.log"
+                logs[proc] = log
+                env = dict(os.environ)
+                children[proc] = subprocess.Popen(
+                    [sys.executable, "-m", "barlift.deploy.worker", str(plan_file), proc],
+                    stdout=open(log, "wb"), stderr=subprocess.STDOUT, env=env,  # noqa: SIM115
+                    preexec_fn=set_parent_death_signal,
+                )
+            if self.external and not self.quiet:
+                print(f"waiting for external nodes {self.external}: start each with\n"
+                      f"  barlift node NAME SCENARIO --run-id {run_id} --connect {endpoint}", file=sys.stderr)
+            barrier = Barrier(session, run_id, LAUNCHER, everyone)
+
+            def dead_child():
+                return any(c.poll() is not None for c in children.values()) or self._stop_reason is not None
+
+            try:
+                barrier.wait(self.sc.deploy.start_timeout, abort=dead_child)
+            except (RuntimeError, TimeoutError) as e:
+                if self._stop_reason:
+                    return fail(self._stop_reason)
+                dead = [p for p, c in children.items() if c.poll() is not None]
+                detail = "; ".join(f"{p}: {logs[p].read_text(errors='replace')[-2000:]}" for p in dead)
+                lost.extend(n for p in dead for n in self.procs[p])
+                return fail(f"start failed ({e}); processes exited: {dead} {detail}")
+            # every node's liveliness token must be up before t = 0
+            deadline = time.monotonic() + self.sc.deploy.start_timeout
+            while not set(self.nodes) <= alive_now | {n.name for n in local_nodes}:
+                if time.monotonic() > deadline:
+                    missing = sorted(set(self.nodes) - alive_now)
+                    return fail(f"no liveliness from nodes {missing}")
+                time.sleep(0.01)
+            t0 = time.time() + (0.2 if self.mode == "realtime" else 0.0)
+            session.put(key(run_id, "_ctl/start"), str(t0).encode())
+            prog.t_wall0 = time.time()
+            loss_timeout = self.sc.deploy.loss_timeout
+            if engine is not None:
+                engine.start(t0)
+                eng_thread_exc: list = []
+
+                def run_local():
+                    try:
+                        if self.mode == "realtime":
+                            engine._run_realtime(None)
+                        else:
+                            engine._run_lockstep(None)
+                        engine.publish_status()
+                        on_done_local()
+                    except Exception as e:  # noqa: BLE001
+                        eng_thread_exc.append(e)
+
+                def on_done_local():
+                    with self.lock:
+                        done.add(LAUNCHER)
+                    if rec is not None:
+                        outs = set()
+                        for n in local_nodes:
+                            outs |= set(self.plan.nodes[n.name].outputs)
+                        rec.producer_done(outs)
+
+                th = threading.Thread(target=run_local, daemon=True)
+                th.start()
+            else:
+                done.add(LAUNCHER)
+            while True:
+                time.sleep(0.02)
+                if self._stop_reason:
+                    if engine:
+                        engine.abort(self._stop_reason)
+                    return fail(self._stop_reason)
+                for proc, c in children.items():
+                    rc = c.poll()
+                    if rc is not None and proc not in done:
+                        time.sleep(min(0.2, loss_timeout / 4))  # its done message may be in flight
+                        if proc in done:
+                            continue
+                        names = self.procs[proc]
+                        with self.lock:
+                            lost.extend(n for n in names if n not in lost)
+                        tail = logs[proc].read_text(errors="replace")[-3000:]
+                        return fail(f"node {', '.join(names)} lost: process exited with status {rc}\n{tail}")
+                with self.lock:
+                    lost_now = list(lost)
+                if lost_now:
+                    return fail(f"node {', '.join(lost_now)} lost: liveliness token disappeared")
+                if engine is not None and eng_thread_exc:
+                    lost.extend(n.name for n in local_nodes)
+                    return fail(f"node in launcher process failed: {eng_thread_exc[0]!r}")
+                sim_t = min(status_t.values()) if status_t else 0.0
+                if engine is not None:
+                    sim_t = min(sim_t, engine.progress()) if status_t else engine.progress()
+                self.progress_t = sim_t
+                prog.show(sim_t, self._stage())
+                if done >= set(everyone) | {LAUNCHER}:
+                    break
+            session.put(key(run_id, "_ctl/exit"), b"")
+            for proc, c in children.items():
+                try:
+                    c.wait(10.0)
+                except subprocess.TimeoutExpired:
+                    c.kill()
+            result = RunResult(True, sim_time=self.plan.end * self.plan.tick)
+            prog.show(result.sim_time, self._stage(), force=True)
+            return result
+        finally:
+            prog.close()
+            for c in children.values():
+                if c.poll() is None:
+                    c.terminate()
+            t_end = time.monotonic() + 3.0
+            for c in children.values():
+                try:
+                    c.wait(max(0.05, t_end - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    c.kill()
+                    c.wait()
+            if engine is not None:
+                engine.abort("run over")
+                engine.close()
+            for tk in local_tokens:
+                tk.undeclare()
+            token.undeclare()
+            for s in subs:
+                try:
+                    s.undeclare()
+                except Exception:  # noqa: BLE001
+                    pass
+            ctl.undeclare()
+            session.close()
+            tmp.cleanup()
+
+
+def run_scenario(sc: Scenario, text: str, **kw) -> RunResult:
+    """Run a validated scenario (see :class:`Launcher` for the keyword arguments)."""
+    return Launcher(sc, text, **kw).run()

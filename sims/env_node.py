@@ -1,0 +1,51 @@
+"""``env`` node: wind and obstacles (DESIGN §2–3).
+
+No inputs. Outputs ``env/wind`` (spatially uniform wind, world ENU, m/s: ``[env.wind]``
+segments and gusts plus ``[env.turbulence]`` Dryden turbulence seeded by ``run.seed``) and
+``env/obstacles`` (positions and velocities of ``[[env.obstacles]]``, possibly empty lists), both
+at the stamp being produced.
+"""
+
+from __future__ import annotations
+
+from barlift.bus.messages import EnvObstacles, EnvWind
+from barlift.bus.node import Node
+from barlift.sims.obstacles import Obstacles
+from barlift.sims.wind import DrydenTurbulence, TurbulenceParams, Wind
+
+
+class EnvNode(Node):
+    kind = "env"
+    default_period = 0.01
+
+    def __init__(self, name, scenario, params=None):
+        super().__init__(name, scenario, params)
+        self.outputs = {"env/wind": EnvWind, "env/obstacles": EnvObstacles}
+        self.wind: Wind | None = None
+        self.obstacles: Obstacles | None = None
+
+    def _build(self) -> None:
+        if self.wind is None:
+            env = self.scenario.env
+            self.wind = Wind(env.wind, env.turbulence, seed=self.scenario.run.seed)
+            self.obstacles = Obstacles(env.obstacles)
+
+    def _out(self, t: float, wind) -> dict:
+        pos, vel = self.obstacles.state(t)
+        return {
+            "env/wind": self.msg(EnvWind, velocity=[float(q) for q in wind]),
+            "env/obstacles": self.msg(EnvObstacles, positions=pos.tolist(), velocities=vel.tolist()),
+        }
+
+    def warmup(self):
+        if self.scenario.env.turbulence.enabled:
+            DrydenTurbulence(TurbulenceParams(enabled=True)).generate(2, 0.01)  # numba compile
+
+    def initial(self):
+        self.wind = None
+        self._build()
+        return self._out(0.0, self.wind.initial())
+
+    def step(self, t, dt, inputs):
+        self._build()
+        return self._out(t + dt, self.wind.step(t, dt))

@@ -1,0 +1,45 @@
+"""Vehicle factory: ``[uav.N] model`` → a pure vehicle model (issue 4 item 5).
+
+Every vehicle model has the same interface::
+
+    Model(params, *, rho, g, position, velocity, yaw, attach_offset)   # ENU, hovering at trim
+    model.step(dt, actuators: dict, f_ext (3,) world N at the attachment point, wind (3,) m/s)
+    model.state() -> dict  # position, velocity, quaternion, angular_velocity, yaw,
+                           # acceleration, rotor_speed, attach_point, attach_velocity
+
+- ``"xcell"``: :class:`barlift.sims.xcell.XCell` with ``[uav.N.xcell]``;
+- ``"quad"``: :class:`barlift.sims.quad.Quad` with ``[uav.N.quad]``;
+- ``"kinematic"``: :class:`barlift.sims.kinematic.Kinematic` (actuators = the velocity command
+  ``{"velocity": [3], "yaw_rate"}``).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+
+def make_vehicle(uav_section: Any, env_section: Any):
+    """Vehicle model for ``[uav.N]`` (a :class:`barlift.deploy.scenario.UavSection`), with air
+    density and gravity from ``[env]`` (``air_density``, ``gravity``)."""
+    model = uav_section.model
+    kw = dict(
+        rho=env_section.air_density,
+        g=env_section.gravity,
+        position=list(uav_section.position),
+        velocity=list(uav_section.velocity),
+        yaw=float(uav_section.yaw),
+        attach_offset=float(uav_section.attach_offset),
+    )
+    if model == "xcell":
+        from barlift.sims.xcell import XCell
+
+        return XCell(uav_section.xcell, **kw)
+    if model == "quad":
+        from barlift.sims.quad import Quad
+
+        return Quad(uav_section.quad, **kw)
+    if model == "kinematic":
+        from barlift.sims.kinematic import Kinematic
+
+        return Kinematic(None, **kw)
+    raise ValueError(f"uav model {model!r}: expected 'xcell', 'quad' or 'kinematic'")
