@@ -224,6 +224,13 @@ class ToyForce(Msg):
     f: float
 
 
+class ToyProbe(Msg):
+    """``toy/probe/{name}``: which input samples a probe node's step used (topic -> stamp, s)."""
+
+    used: dict[str, float]
+    step_start: float
+
+
 #: topic template -> message type (DESIGN §3). ``viz/*`` topics are Foxglove JSON, not listed.
 TOPICS: dict[str, type] = {
     "uav/{i}/state": UavState,
@@ -244,6 +251,7 @@ TOPICS: dict[str, type] = {
     "toy/state": ToyState,
     "toy/force": ToyForce,
     "toy/chain/{i}": ToyState,
+    "toy/probe/{name}": ToyProbe,
 }
 
 _PATTERNS = [

@@ -23,6 +23,7 @@ KINDS: dict[str, str] = {
     "toy-plant": "barlift.sims.toy:ToyPlant",
     "toy-controller": "barlift.controller.toy:ToyController",
     "toy-relay": "barlift.sims.toy:ToyRelay",
+    "toy-probe": "barlift.sims.toy:ToyProbe",
 }
 
 

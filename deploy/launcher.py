@@ -53,6 +53,8 @@ class RunResult:
     failsafe: bool = False
     lost: list = field(default_factory=list)
     run_id: str = ""
+    #: wall-clock time (time.time()) at which a node loss was detected
+    detected_at: float | None = None
 
     @property
     def rtf(self) -> float:
@@ -119,6 +121,9 @@ class Launcher:
         self.recorder = None
         self._stop_reason: str | None = None
         self.progress_t = 0.0
+        #: set while a multi-process run is up: launcher endpoint and worker processes
+        self.endpoint: str | None = None
+        self.children: dict[str, subprocess.Popen] = {}
 
     # -- shared pieces ---------------------------------------------------------------------
     def _meta(self) -> RunMeta:
@@ -222,7 +227,8 @@ class Launcher:
         session = zenoh.open(cfg)
         run_id = self.run_id
         tmp = tempfile.TemporaryDirectory(prefix="barlift-")
-        children: dict[str, subprocess.Popen] = {}
+        children = self.children
+        self.endpoint = endpoint
         logs: dict[str, Path] = {}
         done: set[str] = set()
         lost: list[str] = []
@@ -318,6 +324,7 @@ class Launcher:
         from .worker import set_parent_death_signal
 
         def fail(reason: str) -> RunResult:
+            detected = time.time()
             ctl_abort = session.declare_publisher(key(run_id, "_ctl/abort"))
             ctl_abort.put(reason.encode())
             if rec is not None:
@@ -328,7 +335,8 @@ class Launcher:
                     self.events.append(ev)
                     rec.put("run/events", stamp, codec.encode(ev))
                 rec.plan.end = max(stamp, 0)
-            return RunResult(False, reason, sim_time=min(status_t.values()) if status_t else 0.0, lost=list(lost))
+            return RunResult(False, reason, sim_time=min(status_t.values()) if status_t else 0.0, lost=list(lost),
+                             detected_at=detected)
 
         result: RunResult | None = None
         try:
@@ -419,7 +427,10 @@ class Launcher:
                 with self.lock:
                     lost_now = list(lost)
                 if lost_now:
-                    return fail(f"node {', '.join(lost_now)} lost: liveliness token disappeared")
+                    time.sleep(0.05)  # let a crashed process finish exiting, to report its output
+                    exited = [p for p in {node_proc.get(n) for n in lost_now} if p in children and children[p].poll() is not None]
+                    tails = "".join(f"\n--- {p} (exit status {children[p].returncode}):\n" + logs[p].read_text(errors="replace")[-3000:] for p in exited)
+                    return fail(f"node {', '.join(lost_now)} lost: liveliness token disappeared{tails}")
                 if engine is not None and eng_thread_exc:
                     lost.extend(n.name for n in local_nodes)
                     return fail(f"node in launcher process failed: {eng_thread_exc[0]!r}")

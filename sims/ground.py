@@ -28,9 +28,8 @@ from typing import Annotated, Literal
 
 import msgspec
 import numpy as np
-from msgspec import Meta
-
 from barlift.controller.paths import PlanarPathParams
+from msgspec import Meta
 
 Pose = Annotated[list[float], Meta(min_length=3, max_length=3, description="[x m, y m, heading rad]")]
 Pos = Annotated[float, Meta(gt=0.0)]
@@ -153,8 +152,8 @@ def _clamp(x: float, m: float) -> float:
 class GroundRobot:
     """Common interface: :meth:`step` (u_ref, ω_ref) and :meth:`pose` of the control point.
 
-    Internally the wheel-axle centre (X, Y), heading ψ and the actual velocities (u, ω) are
-    kept; the control point is (X, Y) + a(cosψ, sinψ).
+    State: control point (x, y), heading ψ and the actual velocities (u, ω); the wheel-axle
+    centre is (x, y) − a(cosψ, sinψ).
     """
 
     def __init__(self, params: UgvParams, pose0):
@@ -163,8 +162,7 @@ class GroundRobot:
         self.a = params.a
         x, y, psi = (float(q) for q in pose0)
         self.psi = wrap_angle(psi)
-        self.X = x - self.a * math.cos(self.psi)
-        self.Y = y - self.a * math.sin(self.psi)
+        self.x, self.y = x, y
         self.u = 0.0
         self.w = 0.0
 
@@ -174,7 +172,7 @@ class GroundRobot:
 
     def pose(self) -> np.ndarray:
         """Control point [x m, y m, heading rad] (world x-y, heading from +x, CCW, in (−π, π])."""
-        return np.array([self.X + self.a * math.cos(self.psi), self.Y + self.a * math.sin(self.psi), self.psi])
+        return np.array([self.x, self.y, self.psi])
 
     def velocities(self) -> tuple[float, float]:
         """Actual (u m/s, ω rad/s)."""
@@ -186,21 +184,27 @@ class GroundRobot:
 
     def body(self) -> tuple[np.ndarray, float]:
         """Centre (2,) m of the body rectangle and heading, for overlap checks."""
-        off = self.p.body_offset
-        return np.array([self.X + off * math.cos(self.psi), self.Y + off * math.sin(self.psi)]), self.psi
+        off = self.p.body_offset - self.a
+        return np.array([self.x + off * math.cos(self.psi), self.y + off * math.sin(self.psi)]), self.psi
 
     def _move(self, dt: float, u_mean: float, w_mean: float) -> None:
-        # exact arc for constant (u_mean, w_mean) over dt (axle centre)
+        # exact arc of the axle centre for constant (u_mean, w_mean) over dt, plus the change of
+        # the control-point offset a(cosψ, sinψ)
+        p0 = self.psi
         dpsi = w_mean * dt
+        p1 = p0 + dpsi
         if abs(dpsi) < 1e-9:
-            mid = self.psi + 0.5 * dpsi
-            self.X += u_mean * dt * math.cos(mid)
-            self.Y += u_mean * dt * math.sin(mid)
+            mid = p0 + 0.5 * dpsi
+            dx, dy = u_mean * dt * math.cos(mid), u_mean * dt * math.sin(mid)
         else:
             r = u_mean / w_mean
-            self.X += r * (math.sin(self.psi + dpsi) - math.sin(self.psi))
-            self.Y += r * (math.cos(self.psi) - math.cos(self.psi + dpsi))
-        self.psi = wrap_angle(self.psi + dpsi)
+            dx, dy = r * (math.sin(p1) - math.sin(p0)), r * (math.cos(p0) - math.cos(p1))
+        if dpsi != 0.0:
+            dx += self.a * (math.cos(p1) - math.cos(p0))
+            dy += self.a * (math.sin(p1) - math.sin(p0))
+        self.x += dx
+        self.y += dy
+        self.psi = wrap_angle(p1)
 
 
 class MobileSimRobot(GroundRobot):
@@ -245,10 +249,11 @@ class IdentifiedRobot(GroundRobot):
     def _deriv(self, s: np.ndarray, ur: float, wr: float) -> np.ndarray:
         t1, t2, t3, t4, t5, t6 = self.theta
         _, _, psi, u, w = s
+        c, sn, a = math.cos(psi), math.sin(psi), self.a
         return np.array(
             [
-                u * math.cos(psi),
-                u * math.sin(psi),
+                u * c - a * w * sn,
+                u * sn + a * w * c,
                 w,
                 (t3 / t1) * w * w - (t4 / t1) * u + ur / t1,
                 -(t5 / t2) * u * w - (t6 / t2) * w + wr / t2,
@@ -268,7 +273,7 @@ class IdentifiedRobot(GroundRobot):
             ur0, wr0 = self.u_r, self.w_r
         n = max(1, math.ceil(dt / self.max_substep - 1e-9))
         h = dt / n
-        s = np.array([self.X, self.Y, self.psi, self.u, self.w])
+        s = np.array([self.x, self.y, self.psi, self.u, self.w])
         for k in range(n):
             # references interpolated linearly over the step (the ramp is linear)
             fa, fb, fm = k / n, (k + 1) / n, (k + 0.5) / n
@@ -280,7 +285,7 @@ class IdentifiedRobot(GroundRobot):
             k3 = self._deriv(s + 0.5 * h * k2, *rm)
             k4 = self._deriv(s + h * k3, *rb)
             s = s + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
-        self.X, self.Y, psi, self.u, self.w = (float(q) for q in s)
+        self.x, self.y, psi, self.u, self.w = (float(q) for q in s)
         self.psi = wrap_angle(psi)
 
 

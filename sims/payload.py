@@ -399,6 +399,63 @@ def _integrate(pos, vel, frc, mass, minv, nsteps, h, att, attv, plat, wind, prm,
             cn_last[c, j] = cn_tmp[c, j]
 
 
+@numba.njit(cache=True)
+def _swing(px0, py0, pz0, px1, py1, pz1, vx0, vy0, vz0, vx1, vy1, vz1, cx, cy, cz, cvx, cvy, cvz):
+    """α, α̇ (NOTES §3) from reference points p0, p1 (velocities v0, v1) and bar centre c (cv)."""
+    rx = cx - 0.5 * (px0 + px1)
+    ry = cy - 0.5 * (py0 + py1)
+    rz = cz - 0.5 * (pz0 + pz1)
+    rdx = cvx - 0.5 * (vx0 + vx1)
+    rdy = cvy - 0.5 * (vy0 + vy1)
+    rdz = cvz - 0.5 * (vz0 + vz1)
+    dx = px1 - px0
+    dy = py1 - py0
+    ddx = vx1 - vx0
+    ddy = vy1 - vy0
+    q = dx * dx + dy * dy
+    g2 = math.atan2(dy, dx)
+    g2d = (dx * ddy - dy * ddx) / q if q > 1e-12 else 0.0
+    s = math.sin(g2)
+    c = math.cos(g2)
+    a = rx * s - ry * c
+    b = -rz
+    ad = rdx * s - rdy * c + g2d * (rx * c + ry * s)
+    bd = -rdz
+    den = a * a + b * b
+    alpha = math.atan2(a, b)
+    alpha_dot = (ad * b - a * bd) / den if den > 1e-12 else 0.0
+    return alpha, alpha_dot
+
+
+@numba.njit(cache=True)
+def _summary(pos, vel, ref_pos, ref_vel, out):
+    """out[0:6] bar ends, [6:12] their velocities, [12:15] centre, [15] yaw, [16] pitch,
+    [17] α, [18] α̇."""
+    n = pos.shape[0]
+    a = n // 2 - 1
+    b = n - 1
+    for d in range(3):
+        out[d] = pos[a, d]
+        out[3 + d] = pos[b, d]
+        out[6 + d] = vel[a, d]
+        out[9 + d] = vel[b, d]
+        out[12 + d] = 0.5 * (pos[a, d] + pos[b, d])
+    dx = pos[b, 0] - pos[a, 0]
+    dy = pos[b, 1] - pos[a, 1]
+    dz = pos[b, 2] - pos[a, 2]
+    ll = math.sqrt(dx * dx + dy * dy + dz * dz)
+    out[15] = math.atan2(dy, dx)
+    out[16] = math.asin(max(-1.0, min(1.0, dz / ll)))
+    al, ald = _swing(
+        ref_pos[0, 0], ref_pos[0, 1], ref_pos[0, 2], ref_pos[1, 0], ref_pos[1, 1], ref_pos[1, 2],
+        ref_vel[0, 0], ref_vel[0, 1], ref_vel[0, 2], ref_vel[1, 0], ref_vel[1, 1], ref_vel[1, 2],
+        out[12], out[13], out[14],
+        0.5 * (vel[a, 0] + vel[b, 0]), 0.5 * (vel[a, 1] + vel[b, 1]), 0.5 * (vel[a, 2] + vel[b, 2]),
+    )
+    out[17] = al
+    out[18] = ald
+
+
 # --------------------------------------------------------------------------- model
 
 
@@ -445,27 +502,14 @@ def _as(name: str, x, shape: tuple[int, ...]) -> np.ndarray:
 def swing_angle(ref_pos, ref_vel, bar_ends, bar_vel) -> tuple[float, float]:
     """α and α̇ of NOTES §3: m = midpoint of the reference points (UAVs), c = bar centre,
     r = c − m, γ2 = atan2 of the reference x-y segment, e⊥ = [sγ2, −cγ2, 0],
-    α = atan2(r·e⊥, −r·ẑ). α̇ from the exact derivative with ṙ and γ̇2. Shapes (2,3); rad, rad/s."""
+    α = atan2(r·e⊥, −r·ẑ); α̇ is its exact derivative (from ṙ and γ̇2).
+    Inputs (2,3) each: ref positions (m), ref velocities (m/s), bar ends (m), bar-end
+    velocities (m/s). Returns (rad, rad/s)."""
     p = np.asarray(ref_pos, dtype=float)
     v = np.asarray(ref_vel, dtype=float)
-    be = np.asarray(bar_ends, dtype=float)
-    bv = np.asarray(bar_vel, dtype=float)
-    r = 0.5 * (be[0] + be[1]) - 0.5 * (p[0] + p[1])
-    rd = 0.5 * (bv[0] + bv[1]) - 0.5 * (v[0] + v[1])
-    dx, dy = p[1, 0] - p[0, 0], p[1, 1] - p[0, 1]
-    ddx, ddy = v[1, 0] - v[0, 0], v[1, 1] - v[0, 1]
-    q = dx * dx + dy * dy
-    g2 = math.atan2(dy, dx)
-    g2d = (dx * ddy - dy * ddx) / q if q > 1e-12 else 0.0
-    s, c = math.sin(g2), math.cos(g2)
-    a = r[0] * s - r[1] * c
-    b = -r[2]
-    ad = rd[0] * s - rd[1] * c + g2d * (r[0] * c + r[1] * s)
-    bd = -rd[2]
-    den = a * a + b * b
-    alpha = math.atan2(a, b)
-    alpha_dot = (ad * b - a * bd) / den if den > 1e-12 else 0.0
-    return alpha, alpha_dot
+    c = 0.5 * (np.asarray(bar_ends, dtype=float).sum(axis=0))
+    cv = 0.5 * (np.asarray(bar_vel, dtype=float).sum(axis=0))
+    return _swing(*p.ravel(), *v.ravel(), *c, *cv)
 
 
 def _rotate(p: np.ndarray, origin: np.ndarray, u: np.ndarray, th: float) -> np.ndarray:
@@ -539,6 +583,7 @@ class Payload:
         self._no_plat = np.zeros((0, 7))
         self._zero3 = np.zeros(3)
         self._cn = {}
+        self._summary = np.zeros(19)
 
     # ---------------------------------------------------------------- set-up
     def warmup(self) -> None:
@@ -709,25 +754,21 @@ class Payload:
 
     def _outputs(self, f_avg, cn_avg, cn_last, ref_pos, ref_vel) -> PayloadOutputs:
         nc = self.nc
-        ends = self.pos[[nc - 1, self.n - 1]].copy()
-        ev = self.vel[[nc - 1, self.n - 1]].copy()
-        dl = ends[1] - ends[0]
-        L = float(np.linalg.norm(dl))
-        alpha, alpha_dot = swing_angle(ref_pos, ref_vel, ends, ev)
+        sm = self._summary
+        _summary(self.pos, self.vel, ref_pos, ref_vel, sm)
         cables = np.empty((2, nc + 1, 3))
         cables[:, 0] = self.attach
-        cables[0, 1:] = self.pos[:nc]
-        cables[1, 1:] = self.pos[nc:]
+        cables[:, 1:] = self.pos.reshape(2, nc, 3)
         return PayloadOutputs(
             attach_force=f_avg.copy(),
             attach_point=self.attach.copy(),
-            bar_ends=ends,
-            bar_end_velocities=ev,
-            bar_center=0.5 * (ends[0] + ends[1]),
-            bar_yaw=math.atan2(dl[1], dl[0]),
-            bar_pitch=math.asin(max(-1.0, min(1.0, dl[2] / L))),
-            alpha=alpha,
-            alpha_dot=alpha_dot,
+            bar_ends=sm[0:6].reshape(2, 3).copy(),
+            bar_end_velocities=sm[6:12].reshape(2, 3).copy(),
+            bar_center=sm[12:15].copy(),
+            bar_yaw=float(sm[15]),
+            bar_pitch=float(sm[16]),
+            alpha=float(sm[17]),
+            alpha_dot=float(sm[18]),
             contact_force=cn_avg[:, :-1].copy(),
             in_contact=cn_last[:, :-1] > 0.0,
             ground_force=cn_avg[:, -1].copy(),

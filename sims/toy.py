@@ -13,6 +13,7 @@ import numpy as np
 from scipy.linalg import expm
 
 from barlift.bus.messages import ToyForce, ToyState
+from barlift.bus.messages import ToyProbe as ProbeMsg
 from barlift.bus.node import Node
 
 
@@ -78,3 +79,25 @@ class ToyRelay(Node):
     def step(self, t, dt, inputs):
         m = inputs[self.src]
         return {self.dst: self.msg(ToyState, x=m.x if m else 0.0, v=m.v if m else 0.0)}
+
+
+class ToyProbe(Node):
+    """Records which sample of each input a step used: output ``toy/probe/NAME`` carries, for
+    the step from t to t + P, the stamp of every input sample it received (scenario tests of
+    the lockstep rule). Params: ``inputs`` (list of ``toy/probe/OTHER`` topics)."""
+
+    kind = "toy-probe"
+    default_period = 0.001
+
+    def __init__(self, name, scenario, params):
+        super().__init__(name, scenario, params)
+        self.topic = f"toy/probe/{name}"
+        self.inputs = {tp: ProbeMsg for tp in self.params.get("inputs", [])}
+        self.outputs = {self.topic: ProbeMsg}
+
+    def initial(self):
+        return {self.topic: self.msg(ProbeMsg, used={}, step_start=-1.0)}
+
+    def step(self, t, dt, inputs):
+        used = {tp: m.t for tp, m in inputs.items() if m is not None}
+        return {self.topic: self.msg(ProbeMsg, used=used, step_start=t)}

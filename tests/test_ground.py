@@ -5,9 +5,6 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given
-from hypothesis import strategies as st
-
 from barlift.sims.ground import (
     THETA_SETS,
     IdentifiedRobot,
@@ -21,6 +18,8 @@ from barlift.sims.ground import (
     robots_overlap,
     unicycle_to_point_velocity,
 )
+from hypothesis import given
+from hypothesis import strategies as st
 
 DT = 0.01
 
@@ -154,7 +153,7 @@ def test_constant_point_velocity_command_moves_the_control_point_along_it(model,
     p = UgvParams(model=model)
     r = make_robot(p, [9.0, 1.0, math.pi / 2])
     v = np.array(v)
-    n = 2000
+    n = 3000  # the identified model needs ~18 s to turn around for the near-reverse command
     pts = np.empty((n, 2))
     for k in range(n):
         u, w = point_velocity_to_unicycle(v, r.psi, p.a)

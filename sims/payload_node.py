@@ -1,0 +1,198 @@
+"""The ``payload`` node (DESIGN §2): adapts :class:`barlift.sims.payload.Payload` to the bus.
+
+Inputs (any may be None — no producer — and is then treated as described):
+
+- ``uav/{i}/state`` (:class:`UavState`, i = 1, 2): the attachment point is ``attach_point`` /
+  ``attach_velocity`` when present, else position + R·[0, 0, −attach_offset] (``attach_offset``
+  from ``[uav.i]``) with velocity v + R·(ω × [0, 0, −attach_offset]). The sample is extrapolated
+  with its velocity from its stamp to the start of the period, then the point moves with that
+  velocity through the inner steps. None: the attachment point holds still where it is.
+- ``ugv/{j}/state`` (:class:`UgvState`, j = 1, 2): platform j centred on the control point
+  ``position`` at ``platform_height``, oriented along ``heading``, moving with ``velocity`` (or
+  ``speed``·[cos, sin] of the heading) and ``yaw_rate``. None: no platform j.
+- ``env/wind`` (:class:`EnvWind`): uniform wind. None: still air.
+
+Outputs: ``payload/attach/{i}`` (force of cable i on UAV i averaged over the period, world N,
+and the attachment point at the end of the period), ``payload/state`` (NOTES §3 quantities; α
+from the UAV positions as the reference segment; ``contact_force[j]`` = normal force of robot j
+on bar end j, averaged over the period; ``in_contact[j]`` = bar end j on robot j at the last
+inner step) and, decimated (``[payload] cables_period`` or node param ``cables_period``, s),
+``payload/cables`` (each cable's attachment point then its 40 masses).
+
+Initial state: attachment points from ``[uav.i] position`` (level attitude) and
+``attach_offset``; shape ``[payload] initial_shape`` (default the static hang), then swung by
+``[payload] initial_alpha`` about the attachment segment line; every mass moves with the mean
+initial UAV velocity.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from barlift.bus.messages import EnvWind, PayloadAttach, PayloadCables, PayloadState, UavState, UgvState
+from barlift.bus.node import Node
+from barlift.sims.frames import quat_to_matrix
+from barlift.sims.payload import Payload, PayloadOutputs
+
+_PARAMS = {"cables_period"}
+_NO_PLATFORM = np.array([0.0, 0.0, -1.0e9, 0.0, 0.0, 0.0, 0.0])
+
+
+class PayloadNode(Node):
+    """Two cables + bar; kind ``payload``; default period 1 ms (the exchange period)."""
+
+    kind = "payload"
+    default_period = 0.001
+
+    def __init__(self, name, scenario, params=None):
+        super().__init__(name, scenario, params)
+        unknown = set(self.params) - _PARAMS
+        if unknown:
+            raise ValueError(
+                f"nodes.{name}.params: unknown key(s) {sorted(unknown)}: expected any of {sorted(_PARAMS)}"
+            )
+        for i in (1, 2):
+            if str(i) not in scenario.uav:
+                raise ValueError(f"uav.{i}: the payload node needs a [uav.{i}] section (initial position)")
+        cp = self.params.get("cables_period", scenario.payload.cables_period)
+        if not isinstance(cp, int | float) or not cp > 0:
+            raise ValueError(f"nodes.{name}.params.cables_period: expected a positive number of s, got {cp!r}")
+        self.cables_period = float(cp)
+        self.inputs = {
+            "uav/1/state": UavState,
+            "uav/2/state": UavState,
+            "ugv/1/state": UgvState,
+            "ugv/2/state": UgvState,
+            "env/wind": EnvWind,
+        }
+        self.outputs = {
+            "payload/attach/1": PayloadAttach,
+            "payload/attach/2": PayloadAttach,
+            "payload/state": PayloadState,
+            "payload/cables": PayloadCables,
+        }
+        self.output_periods = {"payload/cables": self.cables_period}
+        self.offsets = [float(scenario.uav[str(i)].attach_offset) for i in (1, 2)]
+        self.model: Payload | None = None
+        self._ref = np.zeros((2, 3))
+        self._ref_vel = np.zeros((2, 3))
+        self._att = np.zeros((2, 3))
+        self._attv = np.zeros((2, 3))
+        self._plat = np.tile(_NO_PLATFORM, (2, 1))
+        self._wind = np.zeros(3)
+        self._steps = 0
+
+    # ------------------------------------------------------------------ lifecycle
+    def _build(self) -> Payload:
+        if self.model is None:
+            env = self.scenario.env
+            self.model = Payload(self.scenario.payload, rho=env.air_density, g=env.gravity)
+        return self.model
+
+    def warmup(self) -> None:
+        self._build().warmup()
+
+    def initial(self):
+        m = self._build()
+        sp = self.scenario.payload
+        for c, i in enumerate((1, 2)):
+            u = self.scenario.uav[str(i)]
+            self._ref[c] = u.position
+            self._ref_vel[c] = u.velocity
+            self._att[c] = np.asarray(u.position, dtype=float) - np.array([0.0, 0.0, self.offsets[c]])
+        self._attv[:] = self._ref_vel
+        m.reset(self._att, shape=sp.initial_shape, alpha=sp.initial_alpha, velocity=self._ref_vel.mean(axis=0))
+        m.attach_vel[:] = self._attv
+        out = m.outputs(ref_pos=self._ref, ref_vel=self._ref_vel)
+        return self._messages(out, True)
+
+    # ------------------------------------------------------------------ step
+    def _read_uav(self, c: int, msg: UavState | None, t: float) -> None:
+        if msg is None:  # no producer: hold the attachment point still
+            self._att[c] = self.model.attach[c]
+            self._attv[c] = 0.0
+            self._ref_vel[c] = 0.0
+            return
+        v = np.asarray(msg.velocity, dtype=float)
+        if msg.attach_point is not None:
+            ap = np.asarray(msg.attach_point, dtype=float)
+            av = np.asarray(msg.attach_velocity, dtype=float) if msg.attach_velocity is not None else v
+        else:
+            R = quat_to_matrix(np.asarray(msg.quaternion, dtype=float))
+            rb = np.array([0.0, 0.0, -self.offsets[c]])
+            w = np.asarray(msg.angular_velocity, dtype=float)
+            ap = np.asarray(msg.position, dtype=float) + R @ rb
+            av = v + R @ np.cross(w, rb)
+        age = max(0.0, t - msg.t)
+        self._att[c] = ap + av * age
+        self._attv[c] = av
+        self._ref[c] = np.asarray(msg.position, dtype=float) + v * age
+        self._ref_vel[c] = v
+
+    def _read_ugv(self, j: int, msg: UgvState | None, t: float) -> None:
+        if msg is None:
+            self._plat[j] = _NO_PLATFORM
+            return
+        if msg.velocity is not None:
+            vx, vy = msg.velocity
+        else:
+            vx, vy = msg.speed * math.cos(msg.heading), msg.speed * math.sin(msg.heading)
+        age = max(0.0, t - msg.t)
+        row = self._plat[j]
+        row[0] = msg.position[0] + vx * age
+        row[1] = msg.position[1] + vy * age
+        row[2] = msg.platform_height
+        row[3] = msg.heading + msg.yaw_rate * age
+        row[4] = vx
+        row[5] = vy
+        row[6] = msg.yaw_rate
+
+    def step(self, t, dt, inputs):
+        m = self.model if self.model is not None else self._build()
+        for c, i in enumerate((1, 2)):
+            self._read_uav(c, inputs.get(f"uav/{i}/state"), t)
+        for j in (0, 1):
+            self._read_ugv(j, inputs.get(f"ugv/{j + 1}/state"), t)
+        w = inputs.get("env/wind")
+        self._wind[:] = w.velocity if w is not None else 0.0
+        out = m.step(dt, self._att, self._attv, self._plat, self._wind, ref_pos=self._ref + self._ref_vel * dt,
+                     ref_vel=self._ref_vel)
+        self._steps += 1
+        stamp = t + dt
+        n = stamp / self.cables_period
+        return self._messages(out, abs(n - round(n)) < 1e-6)
+
+    def _messages(self, o: PayloadOutputs, cables: bool) -> dict:
+        f = o.attach_force.tolist()
+        p = o.attach_point.tolist()
+        out = {
+            "payload/attach/1": self.msg(PayloadAttach, force=f[0], point=p[0]),
+            "payload/attach/2": self.msg(PayloadAttach, force=f[1], point=p[1]),
+            "payload/state": self.msg(
+                PayloadState,
+                bar_ends=o.bar_ends.tolist(),
+                bar_end_velocities=o.bar_end_velocities.tolist(),
+                bar_center=o.bar_center.tolist(),
+                bar_yaw=o.bar_yaw,
+                bar_pitch=o.bar_pitch,
+                alpha=o.alpha,
+                alpha_dot=o.alpha_dot,
+                cable_force=f,
+                contact_force=[float(o.contact_force[0, 0]), float(o.contact_force[1, 1])],
+                in_contact=[bool(o.in_contact[0, 0]), bool(o.in_contact[1, 1])],
+            ),
+        }
+        if cables:
+            out["payload/cables"] = self.msg(PayloadCables, points=o.cables.tolist())
+        return out
+
+    def status(self):
+        m = self.model
+        if m is None:
+            return {}
+        n, h = m.inner_steps(self.scenario.nodes[self.name].period or self.default_period) if (
+            self.name in self.scenario.nodes
+        ) else m.inner_steps(self.default_period)
+        return {"inner_dt": h, "inner_steps": n, "steps": self._steps}

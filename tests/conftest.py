@@ -1,0 +1,27 @@
+"""Shared fixtures: run scenarios through the real launcher (Zenoh, processes, MCAP)."""
+
+from __future__ import annotations
+
+import pytest
+
+from barlift.deploy import scenario as scn
+from barlift.deploy.launcher import Launcher
+
+
+def run(text_or_name: str, tmp_path, *, name="run", overrides=(), inproc=False, **kw):
+    """Run a scenario (TOML text or bundled name) and record it. Returns (result, mcap path)."""
+    if "\n" in text_or_name:
+        sc, resolved = scn.load(text=text_or_name, overrides=list(overrides))
+    else:
+        sc, resolved = scn.load(text_or_name, list(overrides))
+    path = tmp_path / f"{name}.mcap"
+    res = Launcher(sc, resolved, record=str(path), inproc=inproc, quiet=True, **kw).run()
+    return res, path
+
+
+@pytest.fixture
+def run_scenario(tmp_path):
+    def _run(text, **kw):
+        return run(text, tmp_path, **kw)
+
+    return _run

@@ -1,0 +1,256 @@
+"""Quadrotor model (sims/quad.py) and its adaptation stage (controller/adaptation_quad.py):
+hover trim, sign tests, analytic motor-lag and torque checks, closed-loop step responses with
+and without a 25 N load at the attachment point, station keeping in a steady 5.5 m/s wind."""
+
+from __future__ import annotations
+
+import math
+
+import msgspec
+import numpy as np
+import pytest
+
+from barlift.controller.adaptation_quad import QuadAdaptation, QuadCascadeParams
+from barlift.sims.frames import quat_to_matrix
+from barlift.sims.quad import ROTOR_DIR, ROTOR_SPIN, Quad, QuadParams, rotor_constants
+
+RHO, G = 1.225, 9.81  # model tests; the paper scenario uses 1.151 / 9.7917
+
+
+def make(yaw=0.0, rho=RHO, g=G, params=None):
+    return Quad(params or QuadParams(), rho=rho, g=g, position=[0.0, 0.0, 10.0], velocity=[0.0, 0.0, 0.0],
+                yaw=yaw, attach_offset=0.25)
+
+
+def test_hover_trim_thrust_equals_weight():
+    for rho, g in ((1.225, 9.81), (1.151, 9.7917)):
+        q = make(rho=rho, g=g)
+        p = q.params
+        kt = p.thrust_coefficient * rho * p.prop_diameter**4 / (4 * math.pi**2)
+        assert q.kt == pytest.approx(kt, rel=1e-12)
+        weight = p.mass * g
+        assert q.rotor_thrusts().sum() == pytest.approx(weight, rel=0.005)
+        for _ in range(500):
+            q.step(0.002, q.trim_actuators())
+        s = q.state()
+        # held at trim: no acceleration, no drift
+        assert np.allclose(s["velocity"], 0.0, atol=1e-9)
+        assert np.allclose(s["position"], [0.0, 0.0, 10.0], atol=1e-9)
+        assert np.allclose(s["acceleration"], 0.0, atol=1e-9)
+        assert np.allclose(s["attach_point"], [0.0, 0.0, 9.75], atol=1e-12)
+
+
+def test_load_capacity_margin():
+    """Half the bar + a cable (≈ 25 N) with margin: thrust-to-weight ≥ 1.5 when loaded."""
+    for rho, g in ((1.225, 9.81), (1.151, 9.7917)):
+        q = make(rho=rho, g=g)
+        t_max = 4 * q.kt * q.params.rotor_speed_max**2
+        assert t_max / (q.params.mass * g + 25.0) > 1.5
+
+
+def _initial_accel(rotor_speeds, f_ext=None, wind=None, yaw=0.0):
+    """Body-rate and velocity change over a very short step with rotors pre-set (no lag)."""
+    q = make(yaw=yaw)
+    q.x[13:17] = rotor_speeds
+    h = 1e-4
+    q.step(h, {"rotor_speeds": list(rotor_speeds)}, f_ext, wind)
+    s = q.state()
+    return np.array(s["velocity"]) / h, np.array(s["angular_velocity"]) / h, q
+
+
+def test_sign_more_thrust_climbs():
+    q = make()
+    wh = q.hover_speed
+    q.step(0.5, {"rotor_speeds": [1.1 * wh] * 4})
+    assert q.state()["velocity"][2] > 0.1
+    q2 = make()
+    q2.step(0.5, {"rotor_speeds": [0.9 * wh] * 4})
+    assert q2.state()["velocity"][2] < -0.1
+
+
+def test_sign_differential_thrust_roll_pitch_yaw_flu():
+    wh = make().hover_speed
+    d = 0.05 * wh
+    # rotors: 1 front-right CCW, 2 back-left CCW, 3 front-left CW, 4 back-right CW
+    left = np.array([wh - d, wh + d, wh + d, wh - d])  # left side faster -> roll right-side-down: p_dot > 0
+    front = np.array([wh + d, wh - d, wh + d, wh - d])  # front faster -> nose up: q_dot < 0 in FLU
+    cw = np.array([wh - d, wh - d, wh + d, wh + d])  # CW rotors faster -> reaction CCW: r_dot > 0
+    _, wd, q = _initial_accel(left)
+    assert wd[0] > 0 and abs(wd[1]) < 1e-6 * abs(wd[0]) and abs(wd[2]) < 1e-6 * abs(wd[0])
+    _, wd, _ = _initial_accel(front)
+    assert wd[1] < 0 and abs(wd[0]) < 1e-6 * abs(wd[1])
+    _, wd, _ = _initial_accel(cw)
+    assert wd[2] > 0 and abs(wd[0]) < 1e-6 * abs(wd[2]) and abs(wd[1]) < 1e-6 * abs(wd[2])
+
+
+def test_torque_magnitudes_match_geometry():
+    """ṗ = Σ y_i T_i / I_xx and ṙ = −Σ s_i k_Q Ω_i² / I_zz at the first instant (RK4, 0.1 ms)."""
+    q0 = make()
+    kt, kq = q0.kt, q0.kq
+    p = q0.params
+    wh = q0.hover_speed
+    w = np.array([wh * 0.97, wh * 1.04, wh * 1.02, wh * 0.99])
+    _, wd, _ = _initial_accel(w)
+    T = kt * w**2
+    pos = p.arm * ROTOR_DIR
+    tau = np.array([np.sum(pos[:, 1] * T), -np.sum(pos[:, 0] * T), -np.sum(ROTOR_SPIN * kq * w**2)])
+    assert np.allclose(wd, tau / np.array(p.inertia), rtol=2e-3, atol=1e-6)
+
+
+def test_motor_first_order_lag():
+    q = make()
+    wh, tau = q.hover_speed, q.params.motor_time_constant
+    cmd = 1.2 * wh
+    q.step(tau, {"rotor_speeds": [cmd] * 4})
+    expect = cmd + (wh - cmd) * math.exp(-1.0)
+    assert np.allclose(q.state()["rotor_speeds"], expect, rtol=1e-5)
+    # clipping at the maximum rotor speed
+    q.step(1.0, {"rotor_speeds": [1e4] * 4})
+    assert max(q.state()["rotor_speeds"]) <= q.params.rotor_speed_max + 1e-9
+
+
+def test_external_force_and_moment_at_attach_point():
+    wh = make().hover_speed
+    f = np.array([10.0, 0.0, 0.0])  # push the point 0.25 m below the g.c. toward +x (forward, yaw 0)
+    vd, wd, q = _initial_accel(np.full(4, wh), f_ext=f)
+    m, (ixx, iyy, izz) = q.params.mass, q.params.inertia
+    assert vd[0] == pytest.approx(10.0 / m, rel=1e-3)
+    # r × F = (0, 0, -0.25) × (10, 0, 0) = (0, -2.5, 0): bottom swings forward, nose up (q < 0 in FLU)
+    assert wd[1] == pytest.approx(-2.5 / iyy, rel=2e-3)
+    # 25 N straight down at the attach point: no moment, weight-like acceleration
+    vd, wd, q = _initial_accel(np.full(4, wh), f_ext=np.array([0.0, 0.0, -25.0]))
+    assert vd[2] == pytest.approx(-25.0 / m, rel=1e-3)
+    assert np.allclose(wd, 0.0, atol=1e-9)
+
+
+def test_wind_drag_air_relative():
+    """Wind toward +x drags the hovering vehicle toward +x with F = D v + ½ρ C_D A v²."""
+    wh = make().hover_speed
+    vd, _, q = _initial_accel(np.full(4, wh), wind=np.array([5.5, 0.0, 0.0]))
+    p = q.params
+    f = p.drag_linear[0] * 5.5 + 0.5 * RHO * p.drag_area[0] * 5.5**2
+    assert vd[0] == pytest.approx(f / p.mass, rel=1e-3)
+    # moving at +3 m/s in calm air = hovering in a -3 m/s wind
+    q1 = Quad(p, rho=RHO, g=G, position=[0, 0, 0], velocity=[3.0, 0, 0], yaw=0.0, attach_offset=0.25)
+    q2 = make()
+    q1.step(1e-3, {})
+    q2.step(1e-3, {}, None, np.array([-3.0, 0.0, 0.0]))
+    assert q1.state()["acceleration"] == pytest.approx(q2.state()["acceleration"], rel=1e-9)
+
+
+def test_yawed_body_frame_consistency():
+    """Same differential input at yaw 90°: roll torque about body x, which points north."""
+    wh = make().hover_speed
+    d = 0.05 * wh
+    q = make(yaw=math.pi / 2)
+    left = [wh - d, wh + d, wh + d, wh - d]
+    q.x[13:17] = left
+    for _ in range(100):
+        q.step(0.001, {"rotor_speeds": left})
+    s = q.state()
+    R = quat_to_matrix(s["quaternion"])
+    # body x = north (+y world); positive roll tilts thrust toward body -y = east (+x world)
+    assert R[1, 0] == pytest.approx(1.0, abs=1e-2)
+    assert s["velocity"][0] > 0
+
+
+def test_params_validation():
+    with pytest.raises(msgspec.ValidationError, match="mass"):
+        msgspec.convert({"mass": -1.0}, QuadParams)
+    with pytest.raises(msgspec.ValidationError, match="rotor_speed_min"):
+        msgspec.convert({"rotor_speed_min": 700.0}, QuadParams)
+    with pytest.raises(msgspec.ValidationError, match="unknown field `bogus`"):
+        msgspec.convert({"bogus": 1}, QuadCascadeParams)
+    with pytest.raises(ValueError, match="cannot hover"):
+        make(params=QuadParams(mass=60.0))
+    q = make()
+    with pytest.raises(ValueError, match="rotor_speeds"):
+        q.step(0.001, {"rotor_speeds": [1.0, 2.0]})
+    assert rotor_constants(QuadParams(), RHO)[1] / rotor_constants(QuadParams(), RHO)[0] == pytest.approx(
+        0.0064 * 0.4572 / 0.10
+    )
+
+
+# ---------------------------------------------------------------- closed loop (direct calls)
+AP_DT, UAV_DT = 0.005, 0.001
+
+
+def fly(cmd, load=0.0, wind=(0.0, 0.0, 0.0), t_step=4.0, T=9.0, rho=1.151, g=9.7917):
+    """Adaptation every 5 ms, model every 1 ms; constant downward ``load`` (N) at the attach
+    point and steady ``wind`` from t = 0; ``cmd`` from ``t_step``. Returns (t, velocity, states)."""
+    p = QuadParams()
+    q = Quad(p, rho=rho, g=g, position=[0.0, 0.0, 10.0], velocity=[0.0, 0.0, 0.0], yaw=0.0, attach_offset=0.25)
+    a = QuadAdaptation(QuadCascadeParams(), p, rho=rho, g=g)
+    f = np.array([0.0, 0.0, -load])
+    w = np.array(wind, dtype=float)
+    n = round(T / AP_DT)
+    ts, vs, tilts = [], [], []
+    zero = np.zeros(4)
+    cmd = np.asarray(cmd, dtype=float)
+    for k in range(n):
+        t = k * AP_DT
+        act, tgt = a.update(AP_DT, cmd if t >= t_step - 1e-9 else zero, q.state())
+        for _ in range(round(AP_DT / UAV_DT)):
+            q.step(UAV_DT, act, f, w)
+        s = q.state()
+        ts.append(t + AP_DT)
+        vs.append(s["velocity"])
+        tilts.append(math.acos(min(1.0, quat_to_matrix(s["quaternion"])[2, 2])))
+    return np.array(ts), np.array(vs), np.array(tilts)
+
+
+def step_metrics(t, v, axis, target, t_step):
+    after = t > t_step
+    v0 = v[~after][-1, axis]
+    rel = (v[after, axis] - v0) / (target - v0)
+    t90 = t[after][np.argmax(rel >= 0.9)] - t_step if np.any(rel >= 0.9) else math.inf
+    return t90, max(0.0, rel.max() - 1.0)
+
+
+@pytest.mark.parametrize("load", [0.0, 25.0], ids=["no-load", "25N-load"])
+@pytest.mark.parametrize(
+    "name,cmd,axis,target",
+    [("north", [0, 2.0, 0, 0], 1, 2.0), ("east", [2.0, 0, 0, 0], 0, 2.0), ("climb", [0, 0, 1.0, 0], 2, 1.0)],
+)
+def test_closed_loop_steps(name, cmd, axis, target, load):
+    t, v, tilt = fly(cmd, load=load)
+    t90, ov = step_metrics(t, v, axis, target, 4.0)
+    print(f"quad {name} load={load:.0f} N: t90 = {t90:.2f} s, overshoot = {100 * ov:.1f} %, "
+          f"max tilt = {math.degrees(tilt.max()):.1f} deg, final v = {v[-1].round(3).tolist()}")
+    assert t90 <= 2.5
+    assert ov < 0.25
+    # before the step it hovers (integrators took the load), after it settles on the command
+    assert np.abs(v[(t > 3.0) & (t <= 4.0)]).max() < 0.05
+    assert np.allclose(v[-1], np.asarray(cmd[:3]), atol=0.05)
+
+
+def test_station_keeping_in_steady_wind():
+    t, v, tilt = fly([0, 0, 0, 0], wind=(5.5, 0.0, 0.0), T=20.0, t_step=0.0)
+    drift = np.linalg.norm(v[t >= 10.0], axis=1).max()
+    print(f"quad 5.5 m/s wind: drift (max |v|, 10-20 s) = {drift:.4f} m/s, tilt = {math.degrees(tilt[-1]):.1f} deg")
+    assert drift < 0.1
+    # the steady tilt balances the drag: tan(tilt) = D/(m g)
+    p = QuadParams()
+    drag = p.drag_linear[0] * 5.5 + 0.5 * 1.151 * p.drag_area[0] * 5.5**2
+    assert tilt[-1] == pytest.approx(math.atan(drag / (p.mass * 9.7917)), abs=math.radians(0.5))
+
+
+def test_attitude_target_and_yaw_rate():
+    p = QuadParams()
+    q = Quad(p, rho=1.151, g=9.7917, position=[0, 0, 10], velocity=[0, 0, 0], yaw=3.0, attach_offset=0.25)
+    a = QuadAdaptation(QuadCascadeParams(), p, rho=1.151, g=9.7917)
+    act, tgt = a.update(0.0, np.zeros(4), q.state())
+    assert tgt["thrust"] == pytest.approx(p.mass * 9.7917, rel=1e-9)
+    assert np.allclose(act["rotor_speeds"], q.hover_speed, rtol=1e-6)
+    assert np.allclose(tgt["quaternion"], q.state()["quaternion"], atol=1e-9)
+    yaws = []
+    for _ in range(round(6.0 / AP_DT)):
+        act, tgt = a.update(AP_DT, np.array([0, 0, 0, 0.5]), q.state())
+        for _ in range(5):
+            q.step(UAV_DT, act)
+        yaws.append(q.state()["yaw"])
+    rate = np.diff(np.unwrap(yaws))[-200:].mean() / AP_DT
+    assert rate == pytest.approx(0.5, rel=0.01)
+    assert tgt["yaw_rate"] == 0.5
+    with pytest.raises(ValueError, match="cmd"):
+        a.update(AP_DT, np.zeros(3), q.state())
