@@ -14,8 +14,9 @@ recorded samples (the recorder samples every topic uniformly):
 - ``rho_change_time``: first sample whose ρ differs from the initial one (paper ≈ 45 s).
 - ``stage_switch_time``: first ``controller/status`` sample in stage ``landing`` (fallback: the
   first ``run/events`` ``stage_switch``) (paper 134.1 s).
-- ``settled_time``: the ``run/events`` ``settled`` event (fallback: first status sample in stage
-  ``settled``) (paper 167.2 s).
+- ``settled_time``: the ``run/events`` ``settled`` event — the time its detail gives as
+  ``at t=<s>`` (the start of the settle second, NOTES §4), else its stamp (fallback: first
+  status sample in stage ``settled``) (paper 167.2 s). ``touchdown_time`` likewise.
 - ``final_bar_error_xy`` / ``final_bar_error_z``: last ``payload/state`` bar centre vs the
   robots' midpoint (last ``ugv/j/state``) in x-y, and its z minus the landing height (the
   robots' mean ``platform_height``).
@@ -45,6 +46,7 @@ import math
 import re
 import sys
 import tomllib
+import unicodedata
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -202,6 +204,8 @@ class Recording:
     events: list[tuple[float, str, str]] = field(default_factory=list)    # (t, kind, detail)
     meta: dict | None = None
     topics: set[str] = field(default_factory=set)
+    #: the file had no summary (run killed before the recorder finished): complete chunks only
+    truncated: bool = False
 
 
 def _check_file(path: Path) -> None:
@@ -215,13 +219,43 @@ def _check_file(path: Path) -> None:
         raise ReportError(f"{str(path)!r} is not an MCAP file (expected the MCAP magic {MCAP_MAGIC!r}, got {head!r})")
 
 
+def has_mission(path: str | Path) -> bool:
+    """Whether the MCAP file at ``path`` carries every topic of :data:`REQUIRED_TOPICS` (a run
+    of the transport mission, not e.g. a toy scenario), from its summary. A file without a
+    summary is read linearly. False for a missing or non-MCAP file."""
+    from mcap.reader import NonSeekingReader, make_reader
+
+    try:
+        _check_file(Path(path))
+        with open(path, "rb") as f:
+            try:
+                summary = make_reader(f).get_summary()
+            except Exception:
+                summary = None
+            if summary is not None and summary.channels:
+                topics = {c.topic for c in summary.channels.values()}
+            else:
+                f.seek(0)
+                topics = set()
+                try:
+                    for rec in NonSeekingReader(f).iter_messages(log_time_order=False):
+                        topics.add(rec[1].topic)
+                except Exception:
+                    pass
+    except (ReportError, OSError):
+        return False
+    return all(t in topics for t in REQUIRED_TOPICS)
+
+
 def load(path: str | Path) -> Recording:
     """Read the series the report needs from the MCAP file at ``path``.
 
+    A file without a summary (the run was killed before the recorder finished it) is read
+    linearly and every complete chunk is kept (``Recording.truncated`` is then True).
     Raises :class:`ReportError` if the file is missing, is not MCAP, cannot be read, or lacks a
     topic of :data:`REQUIRED_TOPICS` (all missing topics are named).
     """
-    from mcap.reader import make_reader
+    from mcap.reader import NonSeekingReader, make_reader
 
     path = Path(path)
     _check_file(path)
@@ -229,37 +263,52 @@ def load(path: str | Path) -> Recording:
     ns: dict[tuple[str, int | None], list[int]] = {}
     decoders: dict[type, msgspec.json.Decoder] = {}
     rec = Recording(path=path)
+
+    def take(channel, message) -> None:
+        c = _classify(channel.topic)
+        rec.topics.add(channel.topic)
+        if c is None:
+            return
+        kind, idx, typ = c
+        dec = decoders.get(typ) or decoders.setdefault(typ, msgspec.json.Decoder(typ))
+        try:
+            m = dec.decode(message.data)
+        except (msgspec.DecodeError, msgspec.ValidationError) as e:
+            raise ReportError(
+                f"{str(path)!r}: message on topic {channel.topic!r} at log_time {message.log_time} ns "
+                f"does not decode: {e}"
+            ) from None
+        raw.setdefault((kind, idx), []).append(m)
+        ns.setdefault((kind, idx), []).append(int(message.log_time))
+
     try:
         with open(path, "rb") as f:
-            reader = make_reader(f)
             try:
-                summary = reader.get_summary()
+                summary = make_reader(f).get_summary()
             except Exception:
                 summary = None
-            wanted = None
             if summary is not None and summary.channels:
                 rec.topics = {c.topic for c in summary.channels.values()}
                 _require(path, rec.topics, set())
                 wanted = sorted(t for t in rec.topics if _classify(t) is not None)
-            for _schema, channel, message in reader.iter_messages(topics=wanted):
-                c = _classify(channel.topic)
-                rec.topics.add(channel.topic)
-                if c is None:
-                    continue
-                kind, idx, typ = c
-                dec = decoders.get(typ) or decoders.setdefault(typ, msgspec.json.Decoder(typ))
+                f.seek(0)
+                for _schema, channel, message in make_reader(f).iter_messages(topics=wanted):
+                    take(channel, message)
+            else:  # no summary: linear read, keep what precedes the damage
+                f.seek(0)
                 try:
-                    m = dec.decode(message.data)
-                except (msgspec.DecodeError, msgspec.ValidationError) as e:
-                    raise ReportError(
-                        f"{str(path)!r}: message on topic {channel.topic!r} at log_time {message.log_time} ns "
-                        f"does not decode: {e}"
-                    ) from None
-                raw.setdefault((kind, idx), []).append(m)
-                ns.setdefault((kind, idx), []).append(int(message.log_time))
+                    for _schema, channel, message in NonSeekingReader(f).iter_messages(log_time_order=False):
+                        take(channel, message)
+                except ReportError:
+                    raise
+                except Exception as e:
+                    rec.truncated = True
+                    if not raw:
+                        raise ReportError(f"{str(path)!r}: cannot read the MCAP recording (no complete chunk): "
+                                          f"{type(e).__name__}: {e}") from None
     except ReportError:
         raise
-    except Exception as e:  # truncated or corrupt file, bad compression, ...
+    except Exception as e:  # corrupt file, bad compression, ...
         raise ReportError(f"{str(path)!r}: cannot read the MCAP recording: {type(e).__name__}: {e}") from None
     nonempty = set()
     for (kind, idx), msgs in raw.items():
@@ -299,6 +348,9 @@ def _arr(rows, width=None) -> np.ndarray:
 def _fill(rec: Recording, raw: dict, ns: dict) -> None:
     for (kind, idx), msgs in raw.items():
         stamps = np.asarray(ns[(kind, idx)], dtype=np.int64)
+        order = np.argsort(stamps, kind="stable")
+        if np.any(np.diff(order) != 1):
+            stamps, msgs = stamps[order], [msgs[k] for k in order]
         t = np.array([m.t for m in msgs]) if kind != "meta" else None
         if kind == "uav":
             rec.uav[idx] = {"ns": stamps, "t": t, "pos": _arr([m.position for m in msgs], 3),
@@ -389,10 +441,17 @@ def _band(rec: Recording) -> tuple[float, float]:
     return DEFAULT_BAND
 
 
+_AT_T = re.compile(r"\bat t=([-+]?[0-9]*\.?[0-9]+(?:[eE][-+]?[0-9]+)?)")
+
+
 def _event_time(rec: Recording, kind: str, contains: str = "") -> float | None:
+    """Time of the first ``run/events`` event of ``kind`` (whose detail contains ``contains``):
+    the time written in its detail as ``at t=<s>`` if any (the supervisor emits ``settled`` one
+    settle period after the instant it reports), else the event's stamp."""
     for t, k, detail in rec.events:
         if k == kind and contains in detail:
-            return float(t)
+            m = _AT_T.search(detail)
+            return float(m.group(1)) if m else float(t)
     return None
 
 
@@ -423,7 +482,7 @@ def metrics_of(rec: Recording) -> dict:
     st = rec.status
     t = st["t"]
     ev = event_times(rec)
-    m: dict = {"recording": rec.path.name}
+    m: dict = {"recording": rec.path.name, "truncated": rec.truncated}
     m["duration"] = _f(max(float(t[-1]) if t.size else 0.0, float(rec.payload["t"][-1])))
     m["final_stage"] = str(st["stage"][-1]) if t.size else None
     m["first_avoidance_time"] = _f(ev["first_avoidance"])
@@ -533,7 +592,7 @@ PAPER: dict[str, tuple[str, str, str]] = {
     "first_avoidance_time": ("first avoidance (V > 0)", "≈ 7 s (dynamic obstacle detected)", "s"),
     "rho_change_time": ("weight-share reference ρ change", "≈ 45 s", "s"),
     "stage_switch_time": ("switch to landing", "134.1 s", "s"),
-    "touchdown_time": ("touchdown", "— (NOTES §4: bar within 3–6 cm of h_r ≈ 165–170 s)", "s"),
+    "touchdown_time": ("touchdown", "— (not in the paper; NOTES §4 touchdown rule)", "s"),
     "settled_time": ("bar settled on the robots", "167.2 s", "s"),
     "final_bar_error_xy": ("final bar-centre error to robots' midpoint, x-y", "bar settled on the robots (issue: < 0.10 m)", "m"),
     "final_bar_error_z": ("final bar-centre height above landing height", "settled on the platforms (≈ 0)", "m"),
@@ -554,21 +613,33 @@ PAPER: dict[str, tuple[str, str, str]] = {
 
 
 def _fmt(v, unit: str = "") -> str:
+    """A value for the table: times to 0.01 s, other floats to 4 significant decimals."""
     if v is None:
         return "— (not reached)"
+    suffix = f" {unit}" if unit else ""
     if isinstance(v, list):
         if not v:
             return "none"
         if isinstance(v[0], list):
-            return ", ".join(f"{a:.2f}–{b:.2f}" for a, b in v) + (f" {unit}" if unit else "")
-        return "[" + ", ".join(f"{x:.3g}" for x in v) + "]" + (f" {unit}" if unit else "")
+            return ", ".join(f"{a:.2f}–{b:.2f}" for a, b in v) + suffix
+        return "[" + ", ".join(f"{x:.3g}" for x in v) + "]" + suffix
     if isinstance(v, float):
         a = abs(v)
-        s = f"{v:.4f}" if (a < 10 and a != 0) else (f"{v:.2f}" if a < 1000 else f"{v:.1f}")
-        if unit == "" and a != 0 and a < 1e-3:
-            s = f"{v:.3e}"
-        return s + (f" {unit}" if unit else "")
+        if unit == "s" or a >= 100:
+            return f"{v:.2f}{suffix}"
+        if a != 0 and a < 1e-3:
+            return f"{v:.3e}{suffix}"
+        return f"{v:.4f}{suffix}"
     return str(v)
+
+
+def _width(s: str) -> int:
+    """Display width (combining accents take no column)."""
+    return sum(0 if unicodedata.combining(ch) else 1 for ch in s)
+
+
+def _pad(s: str, w: int) -> str:
+    return s + " " * (w - _width(s))
 
 
 def format_table(metrics: dict) -> str:
@@ -587,12 +658,12 @@ def format_table(metrics: dict) -> str:
         elif key in metrics:
             rows.append((label, _fmt(metrics[key], unit), paper))
     head = ("metric", "this run", "paper")
-    w = [max(len(r[c]) for r in [*rows, head]) for c in range(3)]
+    w = [max(_width(r[c]) for r in [*rows, head]) for c in range(3)]
     line = "-+-".join("-" * x for x in w)
     out = [f"recording: {metrics.get('recording', '?')}   duration: {_fmt(metrics.get('duration'), 's')}   "
            f"final stage: {metrics.get('final_stage')}",
-           " | ".join(h.ljust(x) for h, x in zip(head, w)), line]
-    out += [" | ".join(c.ljust(x) for c, x in zip(r, w)) for r in rows]
+           " | ".join(_pad(h, x) for h, x in zip(head, w)).rstrip(), line]
+    out += [" | ".join(_pad(c, x) for c, x in zip(r, w)).rstrip() for r in rows]
     return "\n".join(out)
 
 
@@ -675,6 +746,8 @@ def make_figures(path, out_dir) -> list[Path]:
         ax.set_xlabel(f"{a} [m]")
         ax.set_ylabel(f"{b} [m]")
         ax.set_title(f"{a.upper()}{b.upper()} view")
+        if (a, b) == ("x", "y"):
+            ax.set_aspect("equal", adjustable="datalim")
         ax.grid(True, alpha=0.3)
     ax3 = axes[3]
     for lab, p, kw in series:
@@ -812,6 +885,9 @@ def main(argv: list[str] | None = None) -> int:
     except ReportError as e:
         print(f"barlift report: error: {e}", file=sys.stderr)
         return 2
+    if rec.truncated:
+        print(f"barlift report: warning: {path} has no MCAP summary (run interrupted?): reporting the complete "
+              "chunks only", file=sys.stderr)
     if args.json:
         print(json.dumps(mets, indent=2, ensure_ascii=False))
     else:

@@ -68,17 +68,24 @@ def timestamp(t: float) -> dict:
     return {"sec": int(sec), "nsec": int(nsec)}
 
 
+#: positions and sizes are rounded to 0.1 mm: smaller JSON, better zstd ratio in recordings
+DIGITS = 4
+
+
 def _vec3(v: Sequence[float]) -> dict:
-    return {"x": _f(v[0]), "y": _f(v[1]), "z": _f(v[2])}
+    return {"x": round(_f(v[0]), DIGITS), "y": round(_f(v[1]), DIGITS), "z": round(_f(v[2]), DIGITS)}
+
+
+def _unit_q(q_wxyz: Sequence[float]) -> np.ndarray:
+    """Normalised ``[w, x, y, z]`` (identity when zero or non-finite)."""
+    q = np.asarray(q_wxyz, dtype=float)
+    n = float(np.linalg.norm(q)) if np.all(np.isfinite(q)) else 0.0
+    return q / n if n > 1e-12 else np.array([1.0, 0.0, 0.0, 0.0])
 
 
 def _quat(q_wxyz: Sequence[float]) -> dict:
     """barlift ``[w, x, y, z]`` -> Foxglove ``{x, y, z, w}`` (normalised; identity if zero)."""
-    q = np.asarray(q_wxyz, dtype=float)
-    n = float(np.linalg.norm(q)) if np.all(np.isfinite(q)) else 0.0
-    if n < 1e-12:
-        q, n = np.array([1.0, 0.0, 0.0, 0.0]), 1.0
-    q = q / n
+    q = _unit_q(q_wxyz)
     return {"x": float(q[1]), "y": float(q[2]), "z": float(q[3]), "w": float(q[0])}
 
 
@@ -256,7 +263,7 @@ def scene_update(
 
 def _rotate(q_wxyz, v) -> np.ndarray:
     """Body vector ``v`` turned to world by ``q_wxyz`` (normalised)."""
-    return quat_to_matrix(np.asarray(q_wxyz, float) / max(float(np.linalg.norm(q_wxyz)), 1e-12)) @ np.asarray(v, float)
+    return quat_to_matrix(_unit_q(q_wxyz)) @ np.asarray(v, float)
 
 
 def frame_transform(t: float, parent: str, child: str, translation, q_wxyz) -> dict:

@@ -237,6 +237,10 @@ TOPICS: dict[str, type] = {
     "uav/{i}/cmd_vel": UavCmdVel,
     "uav/{i}/actuators": UavActuators,
     "uav/{i}/attitude_target": UavAttitudeTarget,
+    # MAVLink vehicle endpoint (issue 8): the multiplexed command (source = who commands) and
+    # the external client's SET_ATTITUDE_TARGET
+    "uav/{i}/cmd_mux": UavCmdVel,
+    "uav/{i}/attitude_cmd": UavAttitudeTarget,
     "payload/attach/{i}": PayloadAttach,
     "payload/state": PayloadState,
     "payload/cables": PayloadCables,

@@ -23,8 +23,9 @@ The same interface as :class:`barlift.controller.adaptation_xcell.XCellAdaptatio
    would leave [k_T Ω_min², k_T Ω_max²], then clipped; Ω_c = √(T_i/k_T).
 
 Gains are chosen by bandwidth separation: rate loop ≈ 12 rad/s crossover with the 50 ms
-motor lag (≈ 55° phase margin), attitude ≈ 6 rad/s, velocity ≈ 2 rad/s with a PI zero at
-0.3–0.5 rad/s.
+motor lag (≈ 55° phase margin), attitude ≈ 6 rad/s, velocity PI ≈ 1.4 rad/s (ζ ≈ 0.8). The
+velocity error fed to the integrators is clamped to ``i_band`` so a large command step winds
+them up little (less overshoot), while they still remove a steady load or wind.
 """
 
 from __future__ import annotations
@@ -34,10 +35,9 @@ from typing import Annotated
 
 import msgspec
 import numpy as np
-from msgspec import Meta
-
 from barlift.sims.frames import euler_to_quat, quat_mul, quat_to_matrix, wrap_pi, yaw_of_quaternion
 from barlift.sims.quad import QuadParams, allocation_matrix, rotor_constants
+from msgspec import Meta
 
 Vec3Pos = Annotated[list[Annotated[float, Meta(gt=0.0)]], Meta(min_length=3, max_length=3)]
 Vec3NonNeg = Annotated[list[Annotated[float, Meta(ge=0.0)]], Meta(min_length=3, max_length=3)]
@@ -51,8 +51,11 @@ class QuadCascadeParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True
     """``[uav.N.quad_cascade]``: gains and limits of the quadrotor adaptation stage."""
 
     k_v: Annotated[Vec3Pos, Meta(description="velocity P gains (forward, lateral, up), 1/s")] = _v3([2.2, 2.2, 3.0])
-    k_vi: Annotated[Vec3NonNeg, Meta(description="velocity I gains (world x, y, z), 1/s^2")] = _v3([0.8, 0.8, 1.5])
+    k_vi: Annotated[Vec3NonNeg, Meta(description="velocity I gains (world x, y, z), 1/s^2")] = _v3([2.0, 2.0, 3.0])
     i_max: Annotated[Vec3NonNeg, Meta(description="velocity integrator limits (world), m/s^2")] = _v3([4.0, 4.0, 6.0])
+    i_band: Annotated[Vec3Pos, Meta(description="velocity error clamp of the integrators (world), m/s")] = _v3(
+        [0.5, 0.5, 0.5]
+    )
     max_tilt: Annotated[float, Meta(gt=0.0, lt=1.4, description="tilt limit of the thrust vector, rad")] = 0.6
     thrust_min: Annotated[float, Meta(ge=0.0, lt=1.0, description="min thrust, fraction of 4 T_max")] = 0.08
     thrust_max: Annotated[float, Meta(gt=0.0, le=1.0, description="max thrust, fraction of 4 T_max")] = 0.95
@@ -102,6 +105,7 @@ class QuadAdaptation:
         self.k_v = np.array(c.k_v)
         self.k_vi = np.array(c.k_vi)
         self.i_max = np.array(c.i_max)
+        self.i_band = np.array(c.i_band)
         self.k_att = np.array(c.k_att)
         self.max_rate = np.array(c.max_rate)
         self.k_rate = np.array(c.k_rate)
@@ -186,7 +190,7 @@ class QuadAdaptation:
 
         # anti-windup: integrate unless pushing further into a saturation
         if dt > 0:
-            di = self.k_vi * e * dt
+            di = self.k_vi * np.clip(e, -self.i_band, self.i_band) * dt
             if tilt_sat or thrust_sat_hi:
                 for k in (0, 1):
                     if di[k] * F[k] > 0:

@@ -12,14 +12,15 @@ No command yet: zero velocity command (the velocity integrators hold the positio
 yet (realtime start): the previous outputs (trim at t = 0). ``[uav.i] model = "kinematic"``
 needs no autopilot and is refused.
 
-The t = 0 outputs are the cascade evaluated (``dt = 0``, no integration) on the vehicle's
-initial state, so the vehicle starts at its trim.
+The t = 0 outputs are one cascade step evaluated on a throw-away copy of the stage at the
+vehicle's initial state (its trim), so the stage's own integrators start untouched.
 """
 
 from __future__ import annotations
 
-import numpy as np
+import copy
 
+import numpy as np
 from barlift.bus.messages import UavActuators, UavAttitudeTarget, UavCmdVel, UavState
 from barlift.bus.node import Node
 from barlift.controller.adaptation import make_adaptation
@@ -81,11 +82,16 @@ class AutopilotNode(Node):
             ),
         }
 
+    def _period(self) -> float:
+        nd = getattr(self.scenario, "nodes", {}).get(self.name)
+        return float(nd.period) if nd is not None and nd.period else self.default_period
+
     def initial(self):
         env = self.scenario.env
         self.adaptation = make_adaptation(self.cfg, env)
         st0 = make_vehicle(self.cfg, env).state()
-        self._last = self.adaptation.update(0.0, self._zero, st0)
+        probe = copy.deepcopy(self.adaptation)
+        self._last = probe.update(self._period(), self._zero, st0)
         return self._messages(*self._last)
 
     def step(self, t, dt, inputs):

@@ -11,6 +11,7 @@ worker; Ctrl-C or SIGTERM aborts it.
 from __future__ import annotations
 
 import json
+import os
 import signal
 import sys
 import threading
@@ -145,6 +146,9 @@ def main(argv: list[str] | None = None) -> int:
         print("usage: python -m barlift.deploy.worker PLAN.json PROCESS", file=sys.stderr)
         return 2
     set_parent_death_signal()
+    # hand the GIL to Zenoh's delivery thread quickly (default 5 ms would add up to a
+    # whole switch interval of latency to every hop while the node computes)
+    sys.setswitchinterval(float(os.environ.get("BARLIFT_SWITCH_INTERVAL", "0.0002")))
     with open(argv[0]) as f:
         plan_doc = json.load(f)
     return run_worker(plan_doc, argv[1])

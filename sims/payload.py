@@ -24,7 +24,8 @@ Forces on every mass (world ENU, N):
   the attachment-side half of link 0 is a force on the UAV and is added to the reported cable
   force. The bar (C_d 0.82, D = ``bar_diameter``, ℓB) is split in two halves, one per end, each
   with its own end velocity (so bar rotation is damped too);
-- linear air friction −b (v − w) on every mass (air-relative);
+- linear air friction −b (v − w) on every mass, air-relative like the drag (option
+  ``air_friction_relative_to_air = false``: −b v, a pure damping that wind does not load);
 - ground z = 0, cable masses (Table 1): normal = max(0, k_g·pen − c_abs·v_z) (repulsion
   10 N/m, absorption 0.2 N·s/m), tangential viscous friction −c_f v_xy (0.02 N·s/m);
 - bar ends on the ground and on the robot platforms: stiff penalty contact
@@ -40,33 +41,44 @@ Forces on every mass (world ENU, N):
 Bar link (the spec's choice to document): a Kelvin–Voigt link of ``bar_stiffness`` = 1e6 N/m
 with damping c = 2 ζ √(k μ), μ = m_end/2 the reduced mass of the two ends, ζ = 1
 (``bar_damping_ratio``). Its axial mode (≈920 rad/s) is 7× below the cable chain's top mode, so
-it does not limit the step. Under the static load it shortens by ≈6 µm.
+it does not limit the step. In the static hang the splayed cables pull the ends apart with
+≈6.1 N: the bar stretches by ≈6 µm.
 
 Integration
 -----------
 Semi-implicit (symplectic) Euler, v += a h; x += v h, with forces evaluated at (x_n, v_n) and the
 attachment points / platforms at their position at t_n. One call of :meth:`Payload.step`
-runs n = round(dt_exchange / inner_dt) inner steps of h = dt_exchange / n in one compiled
-(numba) call and returns period averages. Stability and accuracy versus h (measured with
-``bench/payload.py --sweep``, Table 1 parameters, paper initial pose, static hang swung to
-α0 = 0.05 rad; reference h = 25 µs):
+runs n = ⌈dt_exchange / inner_dt⌉ inner steps of h = dt_exchange / n in one compiled (numba)
+call and returns period averages.
 
-=========  ===========================================================================
-h          result
-=========  ===========================================================================
-300 µs     unstable (blows up in < 0.1 s)
-250 µs     unstable (the top chain mode ω_max ≈ 2√(k/m) ≈ 7.0e3 rad/s gives ω h ≈ 1.74;
-           with the link damping the explicit limit falls below the undamped ω h < 2)
-200 µs     stable; pendulum period within 1e-5 of the reference, mean top force within 1e-6,
-           energy drift (damping off) 2e-4 of the swing energy over 10 s
-100 µs     stable; same figures ×½ (first-order energy error) — the default
-50 µs      stable; reference-level
-=========  ===========================================================================
+Stability: the stiffest mode is the cable chain's top mode (neighbouring masses in
+antiphase), ω = 2√(k/m) ≈ 6.96e3 rad/s, with ζ = cω/2k ≈ 0.087 from the link damping. For
+x'' + 2ζωx' + ω²x = 0 the semi-implicit Euler map is stable for ωh < 2(√(ζ²+1) − ζ), i.e.
+h < 263 µs (:func:`stability_limit`; the bar link, ≈920 rad/s, and the bar-end contact,
+≈290 rad/s, allow far more). The constructor refuses an ``inner_dt`` above 0.9 × that limit.
 
-``inner_dt`` = 100 µs (10 inner steps per 1 ms exchange) is chosen: a factor ≥2 from the
-stability limit, so stiffer choices (bar, contact, a tension-only link snapping taut) keep a
-margin, and the slow physics (pendulum period, static forces) is already converged to < 1e-4.
-The exact figures of this machine are printed by ``bench/payload.py --sweep``.
+Measured (``bench/payload.py --sweep``: Table 1 parameters, paper initial pose, static hang
+swung to α0 = 0.05 rad, 10 s; errors relative to h = 25 µs; "driven" = RMS error of UAV 1's
+10 ms force series over its RMS fluctuation while UAV 1 moves with 0.5 sin(2πt) m/s):
+
+=======  ========  ===========  ===========  ====================  ============
+h (µs)   stable    period err   mean F_z     energy drift, no      driven force
+                                err          dissipation (10 s)    error
+=======  ========  ===========  ===========  ====================  ============
+300      no (blows up)
+280      no (blows up)
+270      marginal  −1.3e-4      −8.1e-5      2.2e-4                9.8e-4
+250      yes       −7.5e-7      −7.2e-10     2.0e-4                9.2e-4
+200      yes       −5.8e-7      −5.4e-10     1.6e-4                7.2e-4
+125      yes       −3.3e-7      −2.8e-10     1.0e-4                4.1e-4
+**100**  yes       −2.5e-7      −2.1e-10     8.0e-5                3.1e-4
+50       yes       −8.3e-8      −6.5e-11     4.0e-5                1.0e-4
+=======  ========  ===========  ===========  ====================  ============
+
+Energy and force errors are first order in h, as expected. ``inner_dt`` = 100 µs (10 inner
+steps per 1 ms exchange) is the default: 2.6× below the stability limit, so a stiffer choice
+(bar, contact, more or lighter cable masses) keeps a margin, with every figure above converged
+to < 1e-3. It runs the full model at ≈6e5 inner steps/s (``bench/payload.py``).
 
 Units SI, world frame ENU (z up). Cables are indexed c = 0, 1 in arrays (UAV 1, UAV 2); robot
 platforms j = 0, 1 (robot 1, robot 2). Bar end c is the last mass of cable c.
@@ -121,6 +133,9 @@ class PayloadParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     bar_stiffness: Annotated[float, Meta(gt=0.0, description="stiffness of the bar link, N/m")] = 1.0e6
     bar_damping_ratio: Annotated[float, Meta(ge=0.0, description="damping ratio of the bar link's axial mode")] = 1.0
     air_friction: Annotated[float, Meta(ge=0.0, description="linear air friction on every mass, N·s/m")] = 0.002
+    air_friction_relative_to_air: Annotated[
+        bool, Meta(description="linear air friction acts on the air-relative velocity (else on the ground-relative one)")
+    ] = True
     ground_repulsion: Annotated[float, Meta(ge=0.0, description="ground stiffness for cable masses, N/m")] = 10.0
     ground_absorption: Annotated[float, Meta(ge=0.0, description="ground normal damping for cable masses, N·s/m")] = 0.2
     ground_friction: Annotated[float, Meta(ge=0.0, description="ground viscous friction for cable masses, N·s/m")] = 0.02
@@ -147,14 +162,15 @@ class PayloadParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
 
 # indices into the packed parameter vector
 _K, _C, _L0, _KB, _CB, _LB, _G, _KDC, _KDB, _AIR = range(10)
-_KG, _CGA, _CGF, _KS, _CS, _MU, _EPS, _DEPTH, _PHL, _PHW, _BETA, _TONLY = range(10, 22)
-_NPRM = 22
+_KG, _CGA, _CGF, _KS, _CS, _MU, _EPS, _DEPTH, _PHL, _PHW, _BETA, _TONLY, _AIRW = range(10, 23)
+_NPRM = 23
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, inline="always", error_model="numpy")
 def _link(pos, vel, frc, a, b, k, c, l0, tonly, kd, wx, wy, wz, dt_out):
-    """Kelvin–Voigt link a→b (+ segment drag). Returns the link force on a (along +ê) and the
-    drag half on a (via dt_out[0:3], dt_out[3:6])."""
+    """Kelvin–Voigt link a→b with its segment drag. Adds the link force and the drag half on b
+    to frc[b]; writes the drag half into dt_out[0:3] and the total force on a (link + drag half)
+    into dt_out[3:6] for the caller to add."""
     dx = pos[b, 0] - pos[a, 0]
     dy = pos[b, 1] - pos[a, 1]
     dz = pos[b, 2] - pos[a, 2]
@@ -197,8 +213,8 @@ def _link(pos, vel, frc, a, b, k, c, l0, tonly, kd, wx, wy, wz, dt_out):
     dt_out[5] = fz + dt_out[2]
 
 
-@numba.njit(cache=True, inline="always")
-def _bar_end_contact(pos, vel, frc, i, sx, sy, sz, svx, svy, prm):
+@numba.njit(cache=True, inline="always", error_model="numpy")
+def _bar_end_contact(pos, vel, frc, i, sz, svx, svy, prm):
     """Stiff penalty contact of mass i with a horizontal surface at height sz moving with
     (svx, svy); returns the normal force (N, >= 0)."""
     pen = sz - pos[i, 2]
@@ -216,7 +232,7 @@ def _bar_end_contact(pos, vel, frc, i, sx, sy, sz, svx, svy, prm):
     return n
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _forces(pos, vel, frc, mass, att, attv, tau, plat, wind, prm, f_att, cn, scratch):
     """All forces at (pos, vel), attachment points att + attv·tau, platforms moved by tau.
 
@@ -230,11 +246,12 @@ def _forces(pos, vel, frc, mass, att, attv, tau, plat, wind, prm, f_att, cn, scr
     wx = wind[0]
     wy = wind[1]
     wz = wind[2]
+    fw = prm[_AIRW]
     for i in range(n):
         m = mass[i]
-        frc[i, 0] = -air * (vel[i, 0] - wx) - beta * m * vel[i, 0]
-        frc[i, 1] = -air * (vel[i, 1] - wy) - beta * m * vel[i, 1]
-        frc[i, 2] = -air * (vel[i, 2] - wz) - beta * m * vel[i, 2] - m * g
+        frc[i, 0] = -air * (vel[i, 0] - fw * wx) - beta * m * vel[i, 0]
+        frc[i, 1] = -air * (vel[i, 1] - fw * wy) - beta * m * vel[i, 1]
+        frc[i, 2] = -air * (vel[i, 2] - fw * wz) - beta * m * vel[i, 2] - m * g
     k = prm[_K]
     c = prm[_C]
     l0 = prm[_L0]
@@ -345,7 +362,7 @@ def _forces(pos, vel, frc, mass, att, attv, tau, plat, wind, prm, f_att, cn, scr
             cn[cb, j] = 0.0
         ez_ = pos[e, 2]
         if ez_ < 0.0:
-            cn[cb, npl] = _bar_end_contact(pos, vel, frc, e, 0.0, 0.0, 0.0, 0.0, 0.0, prm)
+            cn[cb, npl] = _bar_end_contact(pos, vel, frc, e, 0.0, 0.0, 0.0, prm)
         for j in range(npl):
             h = plat[j, 2]
             if ez_ < h and ez_ > h - depth:
@@ -361,11 +378,11 @@ def _forces(pos, vel, frc, mass, att, attv, tau, plat, wind, prm, f_att, cn, scr
                 ly = -st * rx + ct * ry
                 if abs(lx) <= phl and abs(ly) <= phw:
                     cn[cb, j] = _bar_end_contact(
-                        pos, vel, frc, e, cx, cy, h, plat[j, 4] - om * ry, plat[j, 5] + om * rx, prm
+                        pos, vel, frc, e, h, plat[j, 4] - om * ry, plat[j, 5] + om * rx, prm
                     )
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _integrate(pos, vel, frc, mass, minv, nsteps, h, att, attv, plat, wind, prm, f_sum, cn_sum, cn_last, f_tmp, cn_tmp, scratch):
     """nsteps semi-implicit Euler steps of h (s). Accumulates f_sum (2,3) and cn_sum (2,P+1);
     cn_last = contact normal forces at the last evaluated step."""
@@ -399,19 +416,16 @@ def _integrate(pos, vel, frc, mass, minv, nsteps, h, att, attv, plat, wind, prm,
             cn_last[c, j] = cn_tmp[c, j]
 
 
-@numba.njit(cache=True)
-def _swing(px0, py0, pz0, px1, py1, pz1, vx0, vy0, vz0, vx1, vy1, vz1, cx, cy, cz, cvx, cvy, cvz):
-    """α, α̇ (NOTES §3) from reference points p0, p1 (velocities v0, v1) and bar centre c (cv)."""
-    rx = cx - 0.5 * (px0 + px1)
-    ry = cy - 0.5 * (py0 + py1)
-    rz = cz - 0.5 * (pz0 + pz1)
-    rdx = cvx - 0.5 * (vx0 + vx1)
-    rdy = cvy - 0.5 * (vy0 + vy1)
-    rdz = cvz - 0.5 * (vz0 + vz1)
-    dx = px1 - px0
-    dy = py1 - py0
-    ddx = vx1 - vx0
-    ddy = vy1 - vy0
+@numba.njit(cache=True, error_model="numpy")
+def _swing(mx, my, mz, mvx, mvy, mvz, dx, dy, ddx, ddy, cx, cy, cz, cvx, cvy, cvz):
+    """α, α̇ (NOTES §3): m (velocity mv) the attachment midpoint, (dx, dy) the UAV x-y segment
+    (rate ddx, ddy) giving γ2, c (velocity cv) the bar centre."""
+    rx = cx - mx
+    ry = cy - my
+    rz = cz - mz
+    rdx = cvx - mvx
+    rdy = cvy - mvy
+    rdz = cvz - mvz
     q = dx * dx + dy * dy
     g2 = math.atan2(dy, dx)
     g2d = (dx * ddy - dy * ddx) / q if q > 1e-12 else 0.0
@@ -427,10 +441,10 @@ def _swing(px0, py0, pz0, px1, py1, pz1, vx0, vy0, vz0, vx1, vy1, vz1, cx, cy, c
     return alpha, alpha_dot
 
 
-@numba.njit(cache=True)
-def _summary(pos, vel, ref_pos, ref_vel, out):
+@numba.njit(cache=True, error_model="numpy")
+def _summary(pos, vel, att, attv, ref_pos, ref_vel, out):
     """out[0:6] bar ends, [6:12] their velocities, [12:15] centre, [15] yaw, [16] pitch,
-    [17] α, [18] α̇."""
+    [17] α, [18] α̇ (m = attachment midpoint, γ2 from the ref (UAV) x-y segment)."""
     n = pos.shape[0]
     a = n // 2 - 1
     b = n - 1
@@ -447,8 +461,10 @@ def _summary(pos, vel, ref_pos, ref_vel, out):
     out[15] = math.atan2(dy, dx)
     out[16] = math.asin(max(-1.0, min(1.0, dz / ll)))
     al, ald = _swing(
-        ref_pos[0, 0], ref_pos[0, 1], ref_pos[0, 2], ref_pos[1, 0], ref_pos[1, 1], ref_pos[1, 2],
-        ref_vel[0, 0], ref_vel[0, 1], ref_vel[0, 2], ref_vel[1, 0], ref_vel[1, 1], ref_vel[1, 2],
+        0.5 * (att[0, 0] + att[1, 0]), 0.5 * (att[0, 1] + att[1, 1]), 0.5 * (att[0, 2] + att[1, 2]),
+        0.5 * (attv[0, 0] + attv[1, 0]), 0.5 * (attv[0, 1] + attv[1, 1]), 0.5 * (attv[0, 2] + attv[1, 2]),
+        ref_pos[1, 0] - ref_pos[0, 0], ref_pos[1, 1] - ref_pos[0, 1],
+        ref_vel[1, 0] - ref_vel[0, 0], ref_vel[1, 1] - ref_vel[0, 1],
         out[12], out[13], out[14],
         0.5 * (vel[a, 0] + vel[b, 0]), 0.5 * (vel[a, 1] + vel[b, 1]), 0.5 * (vel[a, 2] + vel[b, 2]),
     )
@@ -456,19 +472,52 @@ def _summary(pos, vel, ref_pos, ref_vel, out):
     out[18] = ald
 
 
+@numba.njit(cache=True, error_model="numpy")
+def _pack(pos, vel, att, attv, ref_pos, ref_vel, f_sum, cn_sum, cn_last, inv_n, b):
+    """Fill the output buffer b (layout in :meth:`Payload._outputs`)."""
+    for c in range(2):
+        for d in range(3):
+            b[3 * c + d] = f_sum[c, d] * inv_n
+            b[6 + 3 * c + d] = att[c, d]
+    _summary(pos, vel, att, attv, ref_pos, ref_vel, b[12:31])
+    npl = cn_sum.shape[1] - 1
+    o = 31
+    for c in range(2):
+        for j in range(npl):
+            b[o + c * npl + j] = cn_sum[c, j] * inv_n
+    o += 2 * npl
+    b[o] = cn_sum[0, npl] * inv_n
+    b[o + 1] = cn_sum[1, npl] * inv_n
+    o += 2
+    for c in range(2):
+        for j in range(npl):
+            b[o + c * npl + j] = cn_last[c, j]
+    o += 2 * npl
+    n = pos.shape[0]
+    nc = n // 2
+    for c in range(2):
+        base = o + c * (nc + 1) * 3
+        for d in range(3):
+            b[base + d] = att[c, d]
+        for j in range(nc):
+            for d in range(3):
+                b[base + 3 * (j + 1) + d] = pos[c * nc + j, d]
+
+
 # --------------------------------------------------------------------------- model
 
 
 @dataclass
 class PayloadOutputs:
-    """Outputs of one exchange period (world ENU, SI). Arrays are fresh copies.
+    """Outputs of one exchange period (world ENU, SI). The arrays are views into one fresh
+    buffer per call (never aliased with the model state).
 
     attach_force: (2,3) N, force of cable c on UAV c+1, averaged over the period (link 0 force
         plus the attachment-side half of link 0's drag), acting at ``attach_point``.
     attach_point: (2,3) m, attachment points at the end of the period.
     bar_ends, bar_end_velocities: (2,3) m, m/s (bar end c = end of cable c).
     bar_center: (3,) m. bar_yaw = atan2(Δy, Δx), bar_pitch = asin(Δz/|Δ|), Δ = end 2 − end 1 (rad).
-    alpha, alpha_dot: lateral pendular angle (rad) and rate (rad/s), NOTES §3.
+    alpha, alpha_dot: lateral pendular angle (rad) and rate (rad/s), NOTES §3 (see :func:`swing_angle`).
     contact_force: (2, P) N, period-averaged normal force of platform j on bar end c.
     in_contact: (2, P) bool, bar end c on platform j at the last inner step.
     ground_force: (2,) N, period-averaged ground normal force on each bar end.
@@ -490,26 +539,54 @@ class PayloadOutputs:
     cables: np.ndarray
 
 
+def _limit(omega: float, zeta: float) -> float:
+    """Largest stable h of semi-implicit Euler on x'' + 2ζω x' + ω² x = 0 (explicit damping):
+    the Jury conditions give ωh < 2(√(ζ² + 1) − ζ) and 2ζωh < 2."""
+    lim = 2.0 * (math.sqrt(zeta * zeta + 1.0) - zeta) / omega
+    return min(lim, 1.0 / (zeta * omega)) if zeta > 0.0 else lim
+
+
+def stability_limit(p: PayloadParams) -> tuple[float, str]:
+    """Explicit stability limit of the inner step (s) and the mode that sets it: the cable
+    chain's top mode ω = 2√(k/m) (neighbouring masses in antiphase; ζ = c ω / 2k), the bar link
+    ω = √(k_B/μ), the bar-end contact ω = √(k_s/m_end)."""
+    m_end = 0.5 * p.bar_mass
+    w_c = 2.0 * math.sqrt(p.spring_rate / p.cable_mass)
+    mu = 0.5 * m_end
+    w_b = math.sqrt(p.bar_stiffness / mu)
+    modes = [(_limit(w_c, p.spring_damping * w_c / (2.0 * p.spring_rate)), "the cable chain's top mode"),
+             (_limit(w_b, p.bar_damping_ratio), "the bar link")]
+    if p.contact_stiffness > 0.0:
+        w_s = math.sqrt(p.contact_stiffness / m_end)
+        modes.append((_limit(w_s, p.contact_damping / (2.0 * math.sqrt(p.contact_stiffness * m_end))),
+                      "the bar-end contact"))
+    return min(modes)
+
+
 def _as(name: str, x, shape: tuple[int, ...]) -> np.ndarray:
     a = np.asarray(x, dtype=np.float64)
     if a.shape != shape:
         raise ValueError(f"{name}: expected an array of shape {shape}, got {a.shape}")
-    if not np.all(np.isfinite(a)):
+    if not math.isfinite(float(a.sum())):
         raise ValueError(f"{name}: expected finite values, got {a.tolist()}")
     return a
 
 
-def swing_angle(ref_pos, ref_vel, bar_ends, bar_vel) -> tuple[float, float]:
-    """α and α̇ of NOTES §3: m = midpoint of the reference points (UAVs), c = bar centre,
-    r = c − m, γ2 = atan2 of the reference x-y segment, e⊥ = [sγ2, −cγ2, 0],
+def swing_angle(attach, attach_vel, bar_ends, bar_vel, ref_pos=None, ref_vel=None) -> tuple[float, float]:
+    """α and α̇ of NOTES §3: m = midpoint of the attachment points (the joint-point model of
+    eqs. (4)–(5) hangs the bar from them), c = bar centre, r = c − m, γ2 = atan2 of the UAV x-y
+    segment (``ref_pos``; default the attachment points), e⊥ = [sγ2, −cγ2, 0],
     α = atan2(r·e⊥, −r·ẑ); α̇ is its exact derivative (from ṙ and γ̇2).
-    Inputs (2,3) each: ref positions (m), ref velocities (m/s), bar ends (m), bar-end
-    velocities (m/s). Returns (rad, rad/s)."""
-    p = np.asarray(ref_pos, dtype=float)
-    v = np.asarray(ref_vel, dtype=float)
-    c = 0.5 * (np.asarray(bar_ends, dtype=float).sum(axis=0))
-    cv = 0.5 * (np.asarray(bar_vel, dtype=float).sum(axis=0))
-    return _swing(*p.ravel(), *v.ravel(), *c, *cv)
+    Inputs (2,3) each: positions (m) and velocities (m/s). Returns (rad, rad/s)."""
+    a = np.asarray(attach, dtype=float)
+    av = np.asarray(attach_vel, dtype=float)
+    p = a if ref_pos is None else np.asarray(ref_pos, dtype=float)
+    v = av if ref_vel is None else np.asarray(ref_vel, dtype=float)
+    m, mv = a.mean(axis=0), av.mean(axis=0)
+    c = np.asarray(bar_ends, dtype=float).mean(axis=0)
+    cv = np.asarray(bar_vel, dtype=float).mean(axis=0)
+    d, dd = p[1] - p[0], v[1] - v[0]
+    return _swing(*m, *mv, d[0], d[1], dd[0], dd[1], *c, *cv)
 
 
 def _rotate(p: np.ndarray, origin: np.ndarray, u: np.ndarray, th: float) -> np.ndarray:
@@ -529,10 +606,17 @@ class Payload:
     c (M+1) .. c (M+1) + M are cable c's masses from the top, the last being bar end c.
     """
 
-    def __init__(self, params: PayloadParams | None = None, *, rho: float, g: float):
+    def __init__(self, params: PayloadParams | None = None, *, rho: float, g: float, check_stability: bool = True):
         p = params if params is not None else PayloadParams()
         if not (rho > 0.0 and g > 0.0):
             raise ValueError(f"rho and g: expected positive values, got rho={rho}, g={g}")
+        if check_stability:
+            h_max, what = stability_limit(p)
+            if p.inner_dt > 0.9 * h_max:
+                raise ValueError(
+                    f"payload.inner_dt: {p.inner_dt:g} s is above 0.9 x the explicit stability limit "
+                    f"{h_max:.3g} s set by {what}; expected <= {0.9 * h_max:.3g} s"
+                )
         self.params = p
         self.rho = float(rho)
         self.g = float(g)
@@ -569,6 +653,7 @@ class Payload:
         prm[_PHW] = 0.5 * p.platform_width
         prm[_BETA] = 0.0
         prm[_TONLY] = 1.0 if p.tension_only else 0.0
+        prm[_AIRW] = 1.0 if p.air_friction_relative_to_air else 0.0
         self.prm = prm
         self.pos = np.zeros((self.n, 3))
         self.vel = np.zeros((self.n, 3))
@@ -583,16 +668,16 @@ class Payload:
         self._no_plat = np.zeros((0, 7))
         self._zero3 = np.zeros(3)
         self._cn = {}
-        self._summary = np.zeros(19)
 
     # ---------------------------------------------------------------- set-up
     def warmup(self) -> None:
         """Compile the kernel (cached on disk by numba)."""
-        pos, vel = self.pos.copy(), self.vel.copy()
-        att = self.attach.copy()
+        saved = (self.pos.copy(), self.vel.copy(), self.attach.copy(), self.attach_vel.copy(), self.t)
         self.reset(np.array([[0.0, -2.0, 10.0], [0.0, 2.0, 10.0]]), shape="straight")
-        self.step(1e-3, self.attach, np.zeros((2, 3)))
-        self.pos[:], self.vel[:], self.attach[:] = pos, vel, att
+        self.step(1e-3, self.attach, np.zeros((2, 3)), np.zeros((1, 7)), np.zeros(3))
+        self.outputs()
+        swing_angle(self.attach, self.attach_vel, self.pos[:2], self.vel[:2])
+        self.pos[:], self.vel[:], self.attach, self.attach_vel, self.t = saved
 
     def _cn_bufs(self, npl: int):
         b = self._cn.get(npl)
@@ -630,7 +715,7 @@ class Payload:
         attach,
         bar_ends=None,
         *,
-        shape: str = "straight",
+        shape: str | None = None,
         alpha: float = 0.0,
         velocity=None,
         wind=None,
@@ -641,9 +726,10 @@ class Payload:
 
         attach: (2,3) m, attachment points (world ENU), held still while building the shape.
         bar_ends: (2,3) m, bar ends for the straight shape (default :meth:`default_bar_ends`).
-        shape: ``"straight"`` — cable masses evenly spaced on straight lines from the attachment
-            points to the bar ends, at rest; ``"static"`` — then relaxed to the static hang
-            (:meth:`settle`, under ``wind`` (3,) m/s if given).
+        shape: ``"straight"`` — cable masses evenly spaced on straight lines from the
+            attachment points to the bar ends, at rest; ``"static"`` — then relaxed to the
+            static hang (:meth:`settle`, under ``wind`` (3,) m/s if given); None — the
+            ``initial_shape`` parameter.
         alpha: rad, then the whole shape is rotated about the attachment line so that the bar
             swings sideways by α (NOTES §3 sign: positive towards e⊥ = [sγ2, −cγ2, 0]).
         velocity: (3,) m/s, uniform initial velocity of every mass (default zero).
@@ -651,6 +737,7 @@ class Payload:
         """
         att = _as("attach", attach, (2, 3))
         ends = self.default_bar_ends(att) if bar_ends is None else _as("bar_ends", bar_ends, (2, 3))
+        shape = self.params.initial_shape if shape is None else shape
         if shape not in ("straight", "static"):
             raise ValueError(f"shape: expected 'straight' or 'static', got {shape!r}")
         self.attach = att.copy()
@@ -694,7 +781,7 @@ class Payload:
     # ---------------------------------------------------------------- stepping
     def inner_steps(self, dt: float) -> tuple[int, float]:
         """Number of inner steps and their length for an exchange period dt (s)."""
-        n = max(1, int(round(dt / self.params.inner_dt)))
+        n = max(1, math.ceil(dt / self.params.inner_dt - 1e-9))
         return n, dt / n
 
     def step(
@@ -717,8 +804,8 @@ class Payload:
             heading (rad, ENU from +x), velocity x, y (m/s), yaw rate (rad/s); held constant
             through the period.
         wind: (3,) m/s, uniform wind (world ENU), or None for still air.
-        ref_pos, ref_vel: (2,3) points defining the UAV segment for α (NOTES §3: the UAV
-            positions and velocities); default the attachment points.
+        ref_pos, ref_vel: (2,3) the UAV positions and velocities at the end of the period,
+            whose x-y segment gives γ2 for α (NOTES §3); default the attachment points.
         Returns :class:`PayloadOutputs` (period averages, and the state at t + dt).
         """
         if not dt > 0.0:
@@ -746,33 +833,32 @@ class Payload:
         end_att = att + attv * dt if advance_attach else att.copy()
         self.attach = end_att
         self.attach_vel = attv.copy()
-        f_avg = self._f_sum / n
-        cn_avg = cn_sum / n
         rp = end_att if ref_pos is None else _as("ref_pos", ref_pos, (2, 3))
         rv = attv if ref_vel is None else _as("ref_vel", ref_vel, (2, 3))
-        return self._outputs(f_avg, cn_avg, cn_last, rp, rv)
+        return self._outputs(self._f_sum, cn_sum, cn_last, 1.0 / n, rp, rv)
 
-    def _outputs(self, f_avg, cn_avg, cn_last, ref_pos, ref_vel) -> PayloadOutputs:
-        nc = self.nc
-        sm = self._summary
-        _summary(self.pos, self.vel, ref_pos, ref_vel, sm)
-        cables = np.empty((2, nc + 1, 3))
-        cables[:, 0] = self.attach
-        cables[:, 1:] = self.pos.reshape(2, nc, 3)
+    def _outputs(self, f_sum, cn_sum, cn_last, inv_n, ref_pos, ref_vel) -> PayloadOutputs:
+        nc, npl = self.nc, cn_sum.shape[1] - 1
+        o_cn = 31
+        o_gr = o_cn + 2 * npl
+        o_ic = o_gr + 2
+        o_cb = o_ic + 2 * npl
+        b = np.empty(o_cb + 2 * (nc + 1) * 3)  # one fresh buffer; the fields are views into it
+        _pack(self.pos, self.vel, self.attach, self.attach_vel, ref_pos, ref_vel, f_sum, cn_sum, cn_last, inv_n, b)
         return PayloadOutputs(
-            attach_force=f_avg.copy(),
-            attach_point=self.attach.copy(),
-            bar_ends=sm[0:6].reshape(2, 3).copy(),
-            bar_end_velocities=sm[6:12].reshape(2, 3).copy(),
-            bar_center=sm[12:15].copy(),
-            bar_yaw=float(sm[15]),
-            bar_pitch=float(sm[16]),
-            alpha=float(sm[17]),
-            alpha_dot=float(sm[18]),
-            contact_force=cn_avg[:, :-1].copy(),
-            in_contact=cn_last[:, :-1] > 0.0,
-            ground_force=cn_avg[:, -1].copy(),
-            cables=cables,
+            attach_force=b[0:6].reshape(2, 3),
+            attach_point=b[6:12].reshape(2, 3),
+            bar_ends=b[12:18].reshape(2, 3),
+            bar_end_velocities=b[18:24].reshape(2, 3),
+            bar_center=b[24:27],
+            bar_yaw=float(b[27]),
+            bar_pitch=float(b[28]),
+            alpha=float(b[29]),
+            alpha_dot=float(b[30]),
+            contact_force=b[o_cn:o_gr].reshape(2, npl),
+            in_contact=b[o_ic:o_cb].reshape(2, npl) > 0.0,
+            ground_force=b[o_gr:o_ic],
+            cables=b[o_cb:].reshape(2, nc + 1, 3),
         )
 
     def outputs(self, platforms=None, wind=None, *, ref_pos=None, ref_vel=None) -> PayloadOutputs:
@@ -784,7 +870,7 @@ class Payload:
                 self.prm, self._f_tmp, cn_tmp, self._scratch)
         rp = self.attach if ref_pos is None else _as("ref_pos", ref_pos, (2, 3))
         rv = self.attach_vel if ref_vel is None else _as("ref_vel", ref_vel, (2, 3))
-        return self._outputs(self._f_tmp.copy(), cn_tmp.copy(), cn_tmp.copy(), rp, rv)
+        return self._outputs(self._f_tmp, cn_tmp, cn_tmp, 1.0, rp, rv)
 
     # ---------------------------------------------------------------- diagnostics
     def link_lengths(self) -> np.ndarray:

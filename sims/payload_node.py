@@ -30,11 +30,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
-
 from barlift.bus.messages import EnvWind, PayloadAttach, PayloadCables, PayloadState, UavState, UgvState
 from barlift.bus.node import Node
 from barlift.sims.frames import quat_to_matrix
-from barlift.sims.payload import Payload, PayloadOutputs
+from barlift.sims.payload import Payload, PayloadOutputs, stability_limit
 
 _PARAMS = {"cables_period"}
 _NO_PLATFORM = np.array([0.0, 0.0, -1.0e9, 0.0, 0.0, 0.0, 0.0])
@@ -60,6 +59,12 @@ class PayloadNode(Node):
         if not isinstance(cp, int | float) or not cp > 0:
             raise ValueError(f"nodes.{name}.params.cables_period: expected a positive number of s, got {cp!r}")
         self.cables_period = float(cp)
+        h_max, what = stability_limit(scenario.payload)
+        if scenario.payload.inner_dt > 0.9 * h_max:
+            raise ValueError(
+                f"payload.inner_dt: {scenario.payload.inner_dt:g} s is above 0.9 x the explicit stability "
+                f"limit {h_max:.3g} s set by {what}; expected <= {0.9 * h_max:.3g} s"
+            )
         self.inputs = {
             "uav/1/state": UavState,
             "uav/2/state": UavState,
@@ -83,6 +88,7 @@ class PayloadNode(Node):
         self._plat = np.tile(_NO_PLATFORM, (2, 1))
         self._wind = np.zeros(3)
         self._steps = 0
+        self._dt: float | None = None
 
     # ------------------------------------------------------------------ lifecycle
     def _build(self) -> Payload:
@@ -105,7 +111,7 @@ class PayloadNode(Node):
         self._attv[:] = self._ref_vel
         m.reset(self._att, shape=sp.initial_shape, alpha=sp.initial_alpha, velocity=self._ref_vel.mean(axis=0))
         m.attach_vel[:] = self._attv
-        out = m.outputs(ref_pos=self._ref, ref_vel=self._ref_vel)
+        out = m.outputs(self._plat, ref_pos=self._ref, ref_vel=self._ref_vel)
         return self._messages(out, True)
 
     # ------------------------------------------------------------------ step
@@ -120,11 +126,12 @@ class PayloadNode(Node):
             ap = np.asarray(msg.attach_point, dtype=float)
             av = np.asarray(msg.attach_velocity, dtype=float) if msg.attach_velocity is not None else v
         else:
-            R = quat_to_matrix(np.asarray(msg.quaternion, dtype=float))
-            rb = np.array([0.0, 0.0, -self.offsets[c]])
-            w = np.asarray(msg.angular_velocity, dtype=float)
-            ap = np.asarray(msg.position, dtype=float) + R @ rb
-            av = v + R @ np.cross(w, rb)
+            R = quat_to_matrix(msg.quaternion)
+            o = self.offsets[c]
+            wx, wy, _ = msg.angular_velocity
+            ap = np.asarray(msg.position, dtype=float) - o * R[:, 2]
+            # ω × r_b with r_b = [0, 0, −o] (body FLU) is [−o ωy, o ωx, 0]
+            av = v + o * (wx * R[:, 1] - wy * R[:, 0])
         age = max(0.0, t - msg.t)
         self._att[c] = ap + av * age
         self._attv[c] = av
@@ -160,6 +167,7 @@ class PayloadNode(Node):
         out = m.step(dt, self._att, self._attv, self._plat, self._wind, ref_pos=self._ref + self._ref_vel * dt,
                      ref_vel=self._ref_vel)
         self._steps += 1
+        self._dt = dt
         stamp = t + dt
         n = stamp / self.cables_period
         return self._messages(out, abs(n - round(n)) < 1e-6)
@@ -190,9 +198,7 @@ class PayloadNode(Node):
 
     def status(self):
         m = self.model
-        if m is None:
+        if m is None or self._dt is None:
             return {}
-        n, h = m.inner_steps(self.scenario.nodes[self.name].period or self.default_period) if (
-            self.name in self.scenario.nodes
-        ) else m.inner_steps(self.default_period)
+        n, h = m.inner_steps(self._dt)
         return {"inner_dt": h, "inner_steps": n, "steps": self._steps}

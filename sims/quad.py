@@ -13,9 +13,11 @@ parameter               default                      source / derivation
 ======================  ===========================  =========================================
 mass m                  8.0 kg                       frame 2.5 + 4 motor/ESC/prop 1.6 + 12S
                                                      16 Ah pack 2.4 + avionics/gear 1.5 kg
-inertia (FLU diag)      0.25, 0.25, 0.45 kg m²       4 × 0.40 kg at r = 0.5 m (0.20 / 0.40),
-                                                     arms (0.02 / 0.04), 5.5 kg hub box
-                                                     0.3 × 0.3 × 0.15 m (0.05 / 0.08)
+inertia (FLU diag)      0.27, 0.27, 0.52 kg m²       I_xx / I_zz: 4 motor sets of 0.40 kg at
+                                                     r = 0.5 m (0.20 / 0.40) + arms
+                                                     (0.02 / 0.04) + 5.5 kg hub, pack and
+                                                     gear as a 0.3 × 0.3 × 0.15 m box
+                                                     (0.05 / 0.08)
 arm (hub to motor)      0.5 m                        1.0 m wheelbase, quad X (45° arms)
 prop diameter D         0.4572 m                     18 in
 thrust coefficient C_T  0.10                         static C_T = T/(ρ n² D⁴) (n in rev/s) of
@@ -62,8 +64,6 @@ import numba
 import numpy as np
 from msgspec import Meta
 
-from barlift.sims.frames import quat_to_matrix, yaw_of_quaternion
-
 Vec3Pos = Annotated[list[Annotated[float, Meta(gt=0.0)]], Meta(min_length=3, max_length=3)]
 Vec3NonNeg = Annotated[list[Annotated[float, Meta(ge=0.0)]], Meta(min_length=3, max_length=3)]
 
@@ -73,7 +73,7 @@ class QuadParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
 
     mass: Annotated[float, Meta(gt=0.0, description="total mass without payload, kg")] = 8.0
     inertia: Annotated[Vec3Pos, Meta(description="principal inertia about body FLU x, y, z, kg m^2")] = (
-        msgspec.field(default_factory=lambda: [0.25, 0.25, 0.45])
+        msgspec.field(default_factory=lambda: [0.27, 0.27, 0.52])
     )
     arm: Annotated[float, Meta(gt=0.0, description="hub-to-motor distance (quad X), m")] = 0.5
     prop_diameter: Annotated[float, Meta(gt=0.0, description="propeller diameter D, m")] = 0.4572
@@ -231,6 +231,33 @@ def _step(x, dt, nsub, wc, f_ext, wind, P, acc):
     acc[2] = k1[5]
 
 
+@numba.njit(cache=True)
+def _outputs(x, off, out):
+    """out <- [attach point (3), attach velocity (3), yaw, mean rotor speed] (world ENU)."""
+    qw, qx, qy, qz = x[6], x[7], x[8], x[9]
+    # third column of R (body z in world) and r = (0, 0, -off)
+    r02 = 2 * (qx * qz + qw * qy)
+    r12 = 2 * (qy * qz - qw * qx)
+    r22 = 1 - 2 * (qx * qx + qy * qy)
+    out[0] = x[0] - off * r02
+    out[1] = x[1] - off * r12
+    out[2] = x[2] - off * r22
+    # ω × r in body = (p, q, r) × (0, 0, -off) = (-off q, off p, 0), rotated to world
+    bx = -off * x[11]
+    by = off * x[10]
+    r00 = 1 - 2 * (qy * qy + qz * qz)
+    r01 = 2 * (qx * qy - qw * qz)
+    r10 = 2 * (qx * qy + qw * qz)
+    r11 = 1 - 2 * (qx * qx + qz * qz)
+    r20 = 2 * (qx * qz - qw * qy)
+    r21 = 2 * (qy * qz + qw * qx)
+    out[3] = x[3] + r00 * bx + r01 * by
+    out[4] = x[4] + r10 * bx + r11 * by
+    out[5] = x[5] + r20 * bx + r21 * by
+    out[6] = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+    out[7] = 0.25 * (x[13] + x[14] + x[15] + x[16])
+
+
 def _vec3(v, name: str) -> np.ndarray:
     a = np.asarray(v, dtype=float).reshape(-1)
     if a.shape != (3,) or not np.all(np.isfinite(a)):
@@ -287,6 +314,8 @@ class Quad:
         self._cmd = np.full(4, self.hover_speed)
         self._acc = np.zeros(3)
         self._zero3 = np.zeros(3)
+        self._out = np.zeros(8)
+        _outputs(self.x, self.attach_offset, self._out)
 
     def trim_actuators(self) -> dict:
         """Hover trim inputs without load: ``{"rotor_speeds": [Ω_h] * 4}`` (rad/s)."""
@@ -313,6 +342,7 @@ class Quad:
         w = self._zero3 if wind is None else np.asarray(wind, dtype=float)
         nsub = max(1, math.ceil(dt / self.params.max_step - 1e-9))
         _step(self.x, float(dt), nsub, self._cmd, f, w, self._P, self._acc)
+        _outputs(self.x, self.attach_offset, self._out)
 
     def state(self) -> dict:
         """Current state (all lists of floats unless noted):
@@ -323,22 +353,19 @@ class Quad:
         mean rotor speed, rad/s), ``rotor_speeds`` (4, rad/s), ``attach_point`` (3, world, m),
         ``attach_velocity`` (3, world, m/s).
         """
-        x = self.x
-        q = x[6:10]
-        R = quat_to_matrix(q)
-        r_b = np.array([0.0, 0.0, -self.attach_offset])
-        w_b = x[10:13]
+        x = self.x.tolist()
+        o = self._out.tolist()
         return {
-            "position": x[0:3].tolist(),
-            "velocity": x[3:6].tolist(),
-            "quaternion": q.tolist(),
-            "angular_velocity": w_b.tolist(),
-            "yaw": yaw_of_quaternion(q),
+            "position": x[0:3],
+            "velocity": x[3:6],
+            "quaternion": x[6:10],
+            "angular_velocity": x[10:13],
+            "yaw": o[6],
             "acceleration": self._acc.tolist(),
-            "rotor_speed": float(np.mean(x[13:17])),
-            "rotor_speeds": x[13:17].tolist(),
-            "attach_point": (x[0:3] + R @ r_b).tolist(),
-            "attach_velocity": (x[3:6] + R @ np.cross(w_b, r_b)).tolist(),
+            "rotor_speed": o[7],
+            "rotor_speeds": x[13:17],
+            "attach_point": o[0:3],
+            "attach_velocity": o[3:6],
         }
 
     def rotor_thrusts(self) -> np.ndarray:

@@ -10,7 +10,8 @@ Inputs:
 - ``env/wind`` (:class:`EnvWind`): wind velocity (world, m/s).
 
 Missing inputs (None): zero force, calm air, hold still (kinematic), the model's trim
-actuators (dynamic models, :meth:`trim_actuators`; an empty dict if the model has none).
+actuators for dynamic models (its ``trim_actuators()``, else the actuator fields of its
+``trim_point`` dict, else its initial ``ctrl``/previous command: an empty dict).
 
 Output: ``uav/{i}/state`` (:class:`UavState`, every optional field filled, ``model`` = model name).
 """
@@ -18,7 +19,6 @@ Output: ``uav/{i}/state`` (:class:`UavState`, every optional field filled, ``mod
 from __future__ import annotations
 
 import numpy as np
-
 from barlift.bus.messages import EnvWind, PayloadAttach, UavActuators, UavCmdVel, UavState
 from barlift.bus.node import Node
 from barlift.sims.vehicles import make_vehicle
@@ -37,6 +37,17 @@ def node_index(name: str, scenario, params: dict, allowed: set[str]) -> int:
     if str(idx) not in scenario.uav:
         raise ValueError(f"nodes.{name}.params.index = {idx}: no [uav.{idx}] section (have {sorted(scenario.uav)})")
     return idx
+
+
+def trim_actuators(model) -> dict:
+    """The actuator inputs that hold ``model`` at its initial trim (see the module docstring)."""
+    f = getattr(model, "trim_actuators", None)
+    if callable(f):
+        return dict(f())
+    tp = getattr(model, "trim_point", None)
+    if isinstance(tp, dict):
+        return {k: float(tp[k]) for k in _ACT_FIELDS if k in tp and np.isscalar(tp[k])}
+    return {}
 
 
 def state_message(node: Node, st: dict, model: str) -> UavState:
@@ -89,18 +100,18 @@ class UavNode(Node):
         self.outputs = {self.state_topic: UavState}
         self.model = None
         self._trim: dict = {}
+        self._zero3 = np.zeros(3)
 
     def _build(self):
         return make_vehicle(self.cfg, self.scenario.env)
 
     def warmup(self) -> None:
         m = self._build()  # compiles (or loads) the numba step
-        m.step(self.default_period, getattr(m, "trim_actuators", dict)(), None, None)
+        m.step(self.default_period, trim_actuators(m), np.zeros(3), np.zeros(3))
 
     def initial(self):
         self.model = self._build()
-        trim = getattr(self.model, "trim_actuators", None)
-        self._trim = trim() if callable(trim) else {}
+        self._trim = trim_actuators(self.model)
         return {self.state_topic: state_message(self, self.model.state(), self.model_name)}
 
     def step(self, t, dt, inputs):
@@ -115,7 +126,7 @@ class UavNode(Node):
             act = {f: getattr(cmd, f) for f in _ACT_FIELDS}
         att = inputs.get(self.attach_topic)
         wind = inputs.get("env/wind")
-        f_ext = None if att is None else np.asarray(att.force, dtype=float)
-        w = None if wind is None else np.asarray(wind.velocity, dtype=float)
+        f_ext = self._zero3 if att is None else np.asarray(att.force, dtype=float)
+        w = self._zero3 if wind is None else np.asarray(wind.velocity, dtype=float)
         self.model.step(dt, act, f_ext, w)
         return {self.state_topic: state_message(self, self.model.state(), self.model_name)}

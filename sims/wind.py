@@ -232,6 +232,8 @@ class DrydenTurbulence:
         if key not in self._disc:
             if not (dt > 0.0 and math.isfinite(dt)):
                 raise ValueError(f"turbulence period dt must be positive and finite, got {dt}")
+            if len(self._disc) >= 64:  # jittery realtime periods: keep the cache bounded
+                self._disc.clear()
             Ad, Qd = discretize(self._A, self._B, dt)
             self._disc[key] = (np.ascontiguousarray(Ad), np.ascontiguousarray(_psd_sqrt(Qd)))
         return self._disc[key]

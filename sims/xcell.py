@@ -25,10 +25,12 @@ Internal state vector (17): position NED (3), velocity body FRD (3), quaternion 
 speed Ω (1), governor integrator ω_i (1).
 
 Integration: classical RK4 in one ``numba.njit`` call per :meth:`XCell.step`; the inner step is
-``dt / ceil(dt / params.step)``. Default ``step`` = 2 ms: measured on a 0.01 rad lateral-cyclic
-doublet from hover (roll rate over 1 s, vs RK4 at 0.1 ms) the RK4 error is < 1e-4 relative at
-2 ms and the integration is stable up to ≈ 50 ms (see ``tests/test_xcell_model.py`` and the
-issue-4 report).
+``dt / ceil(dt / params.step)`` (default ``step`` 5 ms, so at the 1 ms exchange the inner step is
+1 ms). Measured on a 0.01 rad lateral-cyclic doublet from hover (roll rate over 1 s, max error
+relative to the peak, against RK4 at 0.1 ms): 3e-9 at 1 ms, 5e-8 at 2 ms, 2e-6 at 5 ms, 3e-5 at
+10 ms, 6e-4 at 20 ms, 9e-3 at 40 ms; the free response stays stable up to 0.1 s steps (the
+fastest eigenvalues are the rotor–body modes, |λ| ≈ 20 rad/s, RK4 limit |hλ| ≈ 2.8). Nothing is
+stiff (static inflow, first-order TPP).
 
 Design tools: :func:`trim` (airspeed, side speed, climb rate, wind, external force) and
 :func:`linearize` (central finite differences on the 13-state Euler-angle model
@@ -42,11 +44,10 @@ from typing import Annotated, Literal
 
 import msgspec
 import numpy as np
+from barlift.sims import frames
 from msgspec import Meta
 from numba import njit
 from scipy.optimize import fsolve
-
-from barlift.sims import frames
 
 # ----------------------------------------------------------------------------------------
 # parameters
@@ -110,8 +111,8 @@ class XCellParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     k_p_gov: _nonneg("governor proportional gain, s/rad") = 0.01
     k_i_gov: _nonneg("governor integral gain, 1/rad") = 0.02
     i_rot: _pos("drive-train inertia referred to the main shaft, kg m^2 (~2.5 I_beta)") = 0.095
-    constant_rotor_speed: bool = False
-    governor: bool = True  # False: actuators["throttle"] (0..1) drives the engine directly
+    constant_rotor_speed: Annotated[bool, Meta(description="hold Omega = omega_nom (drop the rotor-speed and governor states)")] = False
+    governor: Annotated[bool, Meta(description="true: the PI governor sets the throttle; false: actuators['throttle'] (0..1) does")] = True
     # fuselage and geometry
     s_x: _nonneg("frontal fuselage drag area, m^2") = 0.1
     s_y: _nonneg("side fuselage drag area, m^2") = 0.22
@@ -122,7 +123,7 @@ class XCellParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     l_ht: _nonneg("stabiliser behind the CG, m") = 0.71
     # numerics
     inflow_damping: Annotated[float, Meta(gt=0.0, le=1.0, description="Newton damping f of the inflow solve")] = 0.6
-    step: Annotated[float, Meta(gt=0.0, le=0.05, description="max RK4 inner step, s")] = 0.002
+    step: Annotated[float, Meta(gt=0.0, le=0.05, description="max RK4 inner step, s")] = 0.005
 
 
 # ----------------------------------------------------------------------------------------
@@ -466,7 +467,7 @@ def _deriv(x, ctrl, fext, wind, P, lam, aux):
 @njit(cache=True)
 def _advance(x, ctrl, fext, wind, P, lam, aux, dt, n, out):
     """n classical RK4 steps of dt/n. Returns the new state; out (12,) = world NED acceleration
-    (3), attach point NED (3), attach velocity NED (3), Euler-free extras (3: T, Ω, throttle)."""
+    (3), attach point NED (3), attach velocity NED (3), thrust T (N), Ω (rad/s), throttle."""
     h = dt / n
     const = P[_CONST] > 0.5
     for _ in range(n):
@@ -639,8 +640,9 @@ def trim(
         raise RuntimeError(f"xcell trim did not converge (max residual {res:.3g}) at airspeed={airspeed}, "
                            f"climb_rate={climb_rate}, side_speed={side_speed}")
     x = build(z)
-    xd = _deriv(x, ctrl, fe, wn, P, lam, aux)
-    out = _aux_dict(aux)
+    _deriv(x, ctrl, fe, wn, P, lam, aux)
+    out = {k: float(v) for k, v in _aux_dict(aux).items()}
+    z = [float(v) for v in z]
     out.update(
         collective=z[0], lon=z[1], lat=z[2], pedal=z[3], tail_pitch=z[3] + params.delta_r_trim,
         roll=z[4], pitch=z[5], yaw=yaw, a1=z[6], b1=z[7], rotor_speed=om,
@@ -776,6 +778,8 @@ class XCell:
         except KeyError as e:
             raise KeyError(f"actuators: missing key {e.args[0]!r} (expected collective, lon, lat, pedal)") from None
         c[4] = actuators.get("throttle", c[4]) if not self.params.governor else 0.0
+        if len(f_ext) != 3 or len(wind) != 3:
+            raise ValueError(f"f_ext, wind: expected 3-vectors (world ENU), got {f_ext!r}, {wind!r}")
         fe = frames.world_vec(f_ext)
         wn = frames.world_vec(wind)
         n = max(1, int(math.ceil(dt / self.params.step - 1e-9)))

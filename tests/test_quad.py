@@ -9,7 +9,6 @@ import math
 import msgspec
 import numpy as np
 import pytest
-
 from barlift.controller.adaptation_quad import QuadAdaptation, QuadCascadeParams
 from barlift.sims.frames import quat_to_matrix
 from barlift.sims.quad import ROTOR_DIR, ROTOR_SPIN, Quad, QuadParams, rotor_constants
@@ -113,7 +112,7 @@ def test_external_force_and_moment_at_attach_point():
     wh = make().hover_speed
     f = np.array([10.0, 0.0, 0.0])  # push the point 0.25 m below the g.c. toward +x (forward, yaw 0)
     vd, wd, q = _initial_accel(np.full(4, wh), f_ext=f)
-    m, (ixx, iyy, izz) = q.params.mass, q.params.inertia
+    m, iyy = q.params.mass, q.params.inertia[1]
     assert vd[0] == pytest.approx(10.0 / m, rel=1e-3)
     # r × F = (0, 0, -0.25) × (10, 0, 0) = (0, -2.5, 0): bottom swings forward, nose up (q < 0 in FLU)
     assert wd[1] == pytest.approx(-2.5 / iyy, rel=2e-3)
@@ -175,11 +174,11 @@ def test_params_validation():
 AP_DT, UAV_DT = 0.005, 0.001
 
 
-def fly(cmd, load=0.0, wind=(0.0, 0.0, 0.0), t_step=4.0, T=9.0, rho=1.151, g=9.7917):
+def fly(cmd, load=0.0, wind=(0.0, 0.0, 0.0), t_step=5.0, T=10.0, rho=1.151, g=9.7917, yaw=0.0):
     """Adaptation every 5 ms, model every 1 ms; constant downward ``load`` (N) at the attach
     point and steady ``wind`` from t = 0; ``cmd`` from ``t_step``. Returns (t, velocity, states)."""
     p = QuadParams()
-    q = Quad(p, rho=rho, g=g, position=[0.0, 0.0, 10.0], velocity=[0.0, 0.0, 0.0], yaw=0.0, attach_offset=0.25)
+    q = Quad(p, rho=rho, g=g, position=[0.0, 0.0, 10.0], velocity=[0.0, 0.0, 0.0], yaw=yaw, attach_offset=0.25)
     a = QuadAdaptation(QuadCascadeParams(), p, rho=rho, g=g)
     f = np.array([0.0, 0.0, -load])
     w = np.array(wind, dtype=float)
@@ -209,18 +208,23 @@ def step_metrics(t, v, axis, target, t_step):
 
 @pytest.mark.parametrize("load", [0.0, 25.0], ids=["no-load", "25N-load"])
 @pytest.mark.parametrize(
-    "name,cmd,axis,target",
-    [("north", [0, 2.0, 0, 0], 1, 2.0), ("east", [2.0, 0, 0, 0], 0, 2.0), ("climb", [0, 0, 1.0, 0], 2, 1.0)],
+    "name,cmd,axis,target,yaw",
+    [
+        ("north", [0, 2.0, 0, 0], 1, 2.0, 0.0),
+        ("east", [2.0, 0, 0, 0], 0, 2.0, 0.0),
+        ("north-yawed", [0, 2.0, 0, 0], 1, 2.0, 0.7),
+        ("climb", [0, 0, 1.0, 0], 2, 1.0, 0.0),
+    ],
 )
-def test_closed_loop_steps(name, cmd, axis, target, load):
-    t, v, tilt = fly(cmd, load=load)
-    t90, ov = step_metrics(t, v, axis, target, 4.0)
+def test_closed_loop_steps(name, cmd, axis, target, yaw, load):
+    t, v, tilt = fly(cmd, load=load, yaw=yaw)
+    t90, ov = step_metrics(t, v, axis, target, 5.0)
     print(f"quad {name} load={load:.0f} N: t90 = {t90:.2f} s, overshoot = {100 * ov:.1f} %, "
           f"max tilt = {math.degrees(tilt.max()):.1f} deg, final v = {v[-1].round(3).tolist()}")
     assert t90 <= 2.5
     assert ov < 0.25
     # before the step it hovers (integrators took the load), after it settles on the command
-    assert np.abs(v[(t > 3.0) & (t <= 4.0)]).max() < 0.05
+    assert np.abs(v[(t > 4.0) & (t <= 5.0)]).max() < 0.05
     assert np.allclose(v[-1], np.asarray(cmd[:3]), atol=0.05)
 
 
@@ -254,3 +258,28 @@ def test_attitude_target_and_yaw_rate():
     assert tgt["yaw_rate"] == 0.5
     with pytest.raises(ValueError, match="cmd"):
         a.update(AP_DT, np.zeros(3), q.state())
+
+
+def test_state_attach_point_velocity_and_acceleration():
+    """attach point = p + R r, attach velocity = v + R (ω × r) with r = (0, 0, −offset) body;
+    acceleration = finite difference of the velocity; after a tumbling manoeuvre."""
+    q = Quad(QuadParams(), rho=1.151, g=9.7917, position=[1, 2, 10], velocity=[0.3, 0, 0], yaw=0.8, attach_offset=0.25)
+    w = q.hover_speed
+    act = {"rotor_speeds": [w * 1.02, w * 0.99, w * 1.01, w * 0.97]}
+    f, wind = np.array([3.0, 1.0, -20.0]), np.array([2.0, 1.0, 0.0])
+    for _ in range(300):
+        q.step(0.001, act, f, wind)
+    s = q.state()
+    R = quat_to_matrix(s["quaternion"])
+    r = np.array([0.0, 0.0, -0.25])
+    wb = np.array(s["angular_velocity"])
+    assert np.linalg.norm(wb) > 0.1  # really rotating
+    assert np.allclose(s["attach_point"], np.array(s["position"]) + R @ r, atol=1e-12)
+    assert np.allclose(s["attach_velocity"], np.array(s["velocity"]) + R @ np.cross(wb, r), atol=1e-12)
+    assert s["yaw"] == pytest.approx(math.atan2(R[1, 0], R[0, 0]), abs=1e-12)
+    assert s["rotor_speed"] == pytest.approx(np.mean(s["rotor_speeds"]))
+    v0 = np.array(s["velocity"])
+    h = 1e-5
+    q.step(h, act, f, wind)
+    fd = (np.array(q.state()["velocity"]) - v0) / h
+    assert np.allclose(fd, s["acceleration"], rtol=1e-3, atol=1e-4)

@@ -1,0 +1,230 @@
+"""The ``controller`` node: the null-space formation controller on the bus (DESIGN §2, §3).
+
+Kind ``formation`` (scenario ``[controller] kind = "formation"``), period 20 ms.
+
+Inputs (any may be None — no producer or nothing received yet):
+``uav/1/state``, ``uav/2/state`` (required to control: without both the node holds, zero
+commands), ``payload/state`` (bar centre, yaw, pitch, α, α̇, cable forces, contacts; without it
+the model bar of eqs. (4)–(5) with α = 0 stands in and the weight task is idle),
+``ugv/1/state``, ``ugv/2/state`` (without both: no robot commands are computed — zero
+``ugv/j/cmd_vel`` — and no landing), ``env/obstacles``.
+
+Outputs every step: ``uav/1/cmd_vel``, ``uav/2/cmd_vel`` (v_c,i: world velocity and yaw rate),
+``ugv/1/cmd_vel``, ``ugv/2/cmd_vel`` (v_m,c,j: world control-point velocity),
+``controller/status`` (:class:`barlift.bus.messages.ControllerStatus`). Events on
+``run/events``: ``stage_switch``, ``touchdown``, ``settled``, ``failsafe``.
+
+Failsafe (latched, zero velocity commands = hover / hold): in realtime mode when, after
+``controller.startup_grace`` s, a UAV state — or the payload / a robot state once it has been
+received — is older than ``controller.stale_timeout`` (``self.input_age``), or when the engine
+reports a lost node (:meth:`ControllerNode.on_node_lost`).
+
+Model geometry: ℓB and ℓC from ``[controller] bar_length / cable_length`` when set, else from
+``[payload]`` (fields ``bar_length``; ``cable_length`` or ``n_links`` × ``link_length``),
+else NOTES §4 (2.0 m, 4.0 m); the attachment offset from ``[uav.i] attach_offset``; the bar
+weight from ``[payload] bar_mass`` × ``env.gravity`` (default 4.75 kg).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from barlift.bus.messages import (
+    ControllerErrors,
+    ControllerStatus,
+    EnvObstacles,
+    PayloadState,
+    UavCmdVel,
+    UavState,
+    UgvCmdVel,
+    UgvState,
+)
+from barlift.bus.node import Node
+from barlift.controller import tasks as tk
+from barlift.controller.formation import ControllerParams, FormationController, LandingParams, Measurement
+from barlift.controller.paths import PlanarPathParams
+from barlift.controller.supervisor import FAILSAFE, IDLE
+
+UAV_TOPICS = ("uav/1/state", "uav/2/state")
+UGV_TOPICS = ("ugv/1/state", "ugv/2/state")
+
+
+def _first_attr(obj, names, default):
+    for n in names:
+        v = getattr(obj, n, None)
+        if v is not None:
+            return v
+    return default
+
+
+def geometry_from_scenario(scenario) -> tuple[tk.Geometry, float]:
+    """(Geometry, bar weight N) of the controller model for a scenario (see module docstring)."""
+    cp: ControllerParams = getattr(scenario, "controller", None) or ControllerParams()
+    pay = getattr(scenario, "payload", None)
+    lB = cp.bar_length or _first_attr(pay, ("bar_length",), 2.0)
+    lC = cp.cable_length
+    if lC is None:
+        lC = _first_attr(pay, ("cable_length",), None)
+        if lC is None:
+            n, ll = getattr(pay, "n_links", None), getattr(pay, "link_length", None)
+            lC = n * ll if n and ll else 4.0
+    offs = []
+    uav = getattr(scenario, "uav", {}) or {}
+    for k in ("1", "2"):
+        if k in uav:
+            offs.append(float(uav[k].attach_offset))
+    off = sum(offs) / len(offs) if offs else 0.25
+    mass = _first_attr(pay, ("bar_mass",), 4.75)
+    env = getattr(scenario, "env", None)
+    g = getattr(env, "gravity", 9.7917) if env is not None else 9.7917
+    return tk.Geometry(float(lB), float(lC), off, cp.lam), float(mass) * float(g)
+
+
+class ControllerNode(Node):
+    """Formation controller node (kind ``formation``)."""
+
+    kind = "formation"
+    default_period = 0.02
+
+    def __init__(self, name, scenario, params=None):
+        super().__init__(name, scenario, params)
+        self.cp: ControllerParams = getattr(scenario, "controller", None) or ControllerParams()
+        self.lp: LandingParams = getattr(scenario, "landing", None) or LandingParams()
+        ugv = getattr(scenario, "ugv", None)
+        self.path: PlanarPathParams = getattr(ugv, "path", None) or PlanarPathParams()
+        self.ugv_a = float(getattr(ugv, "a", 0.15)) if ugv is not None else 0.15
+        self.geom, self.bar_weight = geometry_from_scenario(scenario)
+        self.ctl = FormationController(self.cp, self.lp, self.path, self.geom, self.bar_weight)
+        self.inputs = {
+            "uav/1/state": UavState,
+            "uav/2/state": UavState,
+            "payload/state": PayloadState,
+            "ugv/1/state": UgvState,
+            "ugv/2/state": UgvState,
+            "env/obstacles": EnvObstacles,
+        }
+        self.outputs = {
+            "uav/1/cmd_vel": UavCmdVel,
+            "uav/2/cmd_vel": UavCmdVel,
+            "ugv/1/cmd_vel": UgvCmdVel,
+            "ugv/2/cmd_vel": UgvCmdVel,
+            "controller/status": ControllerStatus,
+        }
+        self._seen: set[str] = set()
+        self._qm_prev: tuple[float, np.ndarray] | None = None
+        self.steps = 0
+
+    # ------------------------------------------------------------------------------------------
+    def _outputs(self, out, stage: str | None = None) -> dict:
+        v, vm, st = out.v_c, out.v_mc, out.status
+        res = {
+            "uav/1/cmd_vel": self.msg(UavCmdVel, velocity=[float(x) for x in v[0:3]], yaw_rate=float(v[3])),
+            "uav/2/cmd_vel": self.msg(UavCmdVel, velocity=[float(x) for x in v[4:7]], yaw_rate=float(v[7])),
+        }
+        vm = np.zeros(4) if vm is None else vm
+        res["ugv/1/cmd_vel"] = self.msg(UgvCmdVel, velocity=[float(vm[0]), float(vm[1])])
+        res["ugv/2/cmd_vel"] = self.msg(UgvCmdVel, velocity=[float(vm[2]), float(vm[3])])
+        err = {k: (None if x is None else float(x)) for k, x in st["errors"].items()}
+        res["controller/status"] = self.msg(
+            ControllerStatus,
+            stage=stage or st["stage"],
+            V=float(st["V"]),
+            errors=ControllerErrors(**err),
+            d=float(st["d"]),
+            gamma1=float(st["gamma1"]),
+            gamma2=float(st["gamma2"]),
+            rho=float(st["rho"]),
+            force_raw=[float(x) for x in st["force_raw"]],
+            force_filtered=[float(x) for x in st["force_filtered"]],
+            reference=[float(x) for x in st["reference"]],
+            reference_velocity=st.get("reference_velocity"),
+            uav_reference=st.get("uav_reference"),
+            robot_reference=st.get("robot_reference"),
+        )
+        return res
+
+    def initial(self):
+        return self._outputs(self.ctl.hold_output(0.0, IDLE), IDLE)
+
+    def on_node_lost(self, name: str) -> None:
+        for kind, detail in self.ctl.failsafe(self.t_out, f"node '{name}' lost"):
+            self.event(kind, detail)
+
+    def status(self):
+        s = self.ctl.sup
+        out: dict = {"stage": s.stage}
+        for k in ("t_switch", "t_touchdown", "t_settled", "t_failsafe"):
+            v = getattr(s, k)
+            if v is not None:
+                out[k] = float(v)
+        return out
+
+    # ------------------------------------------------------------------------------------------
+    def _stale(self, t: float, inputs) -> str | None:
+        if self.mode != "realtime" or t < self.cp.startup_grace:
+            return None
+        lim = self.cp.stale_timeout
+        for topic in self.inputs:
+            if topic not in UAV_TOPICS and topic not in self._seen:
+                continue
+            age = self.input_age.get(topic, math.inf if inputs.get(topic) is None else 0.0)
+            if age > lim:
+                return f"stale input '{topic}' (age {age:.3f} s > {lim:.3f} s)"
+        return None
+
+    def _robot_state(self, t: float, inputs):
+        u1, u2 = inputs.get("ugv/1/state"), inputs.get("ugv/2/state")
+        if u1 is None or u2 is None:
+            return None, None
+        qm = np.array([u1.position[0], u1.position[1], u2.position[0], u2.position[1]], float)
+        vel = []
+        for u in (u1, u2):
+            if u.velocity is not None:
+                vel.extend(u.velocity)
+            else:  # unicycle kinematics of the control point (models/ground_robot.md)
+                c, s = math.cos(u.heading), math.sin(u.heading)
+                vel.extend([u.speed * c - self.ugv_a * u.yaw_rate * s, u.speed * s + self.ugv_a * u.yaw_rate * c])
+        return qm, np.array(vel, float)
+
+    def step(self, t, dt, inputs):
+        self.steps += 1
+        for k, v in inputs.items():
+            if v is not None:
+                self._seen.add(k)
+        reason = self._stale(t, inputs)
+        if reason is not None:
+            for kind, detail in self.ctl.failsafe(t, reason):
+                self.event(kind, detail)
+        s1, s2 = inputs.get("uav/1/state"), inputs.get("uav/2/state")
+        if self.ctl.stage == FAILSAFE:
+            q = None if s1 is None or s2 is None else self._q(s1, s2)
+            return self._outputs(self.ctl.hold_output(t, FAILSAFE, q), FAILSAFE)
+        if s1 is None or s2 is None:
+            return self._outputs(self.ctl.hold_output(t, IDLE), IDLE)
+        meas = Measurement(t=float(t), q=self._q(s1, s2))
+        ps = inputs.get("payload/state")
+        if ps is not None:
+            meas.bar_center = np.asarray(ps.bar_center, float)
+            meas.bar_ends = np.asarray(ps.bar_ends, float)
+            meas.bar_yaw = float(ps.bar_yaw)
+            meas.bar_pitch = float(ps.bar_pitch)
+            meas.alpha = float(ps.alpha)
+            meas.alpha_dot = float(ps.alpha_dot)
+            meas.forces = np.linalg.norm(np.asarray(ps.cable_force, float), axis=1)
+            meas.contact = (bool(ps.in_contact[0]), bool(ps.in_contact[1]))
+            meas.contact_force = (float(ps.contact_force[0]), float(ps.contact_force[1]))
+        meas.qm, meas.qm_dot = self._robot_state(t, inputs)
+        ob = inputs.get("env/obstacles")
+        if ob is not None and len(ob.positions):
+            meas.obstacles = np.asarray(ob.positions, float)
+            if len(ob.velocities) == len(ob.positions):
+                meas.obstacle_velocities = np.asarray(ob.velocities, float)
+        out = self.ctl.update(meas, dt)
+        for kind, detail in out.events:
+            self.event(kind, detail)
+        return self._outputs(out)
+
+    @staticmethod
+    def _q(s1: UavState, s2: UavState) -> np.ndarray:
+        return np.array([*s1.position, s1.yaw, *s2.position, s2.yaw], float)

@@ -1,0 +1,262 @@
+"""Task variables and their Jacobians (paper Section 3, repaired as in NOTES §2).
+
+Pure functions of the configuration q = [x1, y1, z1, ψ1, x2, y2, z2, ψ2] (8, UAV g.c. positions
+and yaws, world ENU), the robots' configuration q_m = [x_m1, y_m1, x_m2, y_m2] (4), the lateral
+pendular angle α of the bar and the obstacle states. Every Jacobian printed in the paper as a
+2×4 block is a row of 8 here (first printed row = UAV 1's entries, second = UAV 2's; NOTES §1).
+
+- UAV formation (Section 3.1): d = ‖ξ1 − ξ2‖, γ1 = asin((z2 − z1)/d),
+  γ2 = atan2(y2 − y1, x2 − x1) (a line angle: its errors are wrapped modulo π), with J_d, J_γ1
+  (NOTES §2.1 repair), J_γ2.
+- Payload (Section 3.2, eqs. (4)–(7)): joint points ξ_ℓ1, ξ_ℓ2 and bar g.c.
+  ξ_ℓ = (1 − λ)ξ_ℓ1 + λξ_ℓ2 computed "as if γ1 = 0" from the attachment points p_i = ξ_i − a ẑ
+  (a = 0.25 m below each g.c., NOTES §3), h = √(ℓC² − (d − ℓB)²/4), the direction
+  n = [sα sγ2, −sα cγ2, −cα]; ξ̇_ℓi = J_ℓi q̇ + A_ℓ. ``jacobian="exact"`` (default) is the exact
+  derivative of (4)–(5):
+  J_ℓ1 = ½[I 0 I 0] + (ℓB/2d)[I 0 −I 0] − (ℓB/2d²)(p1 − p2)J_d + ((d − ℓB)/4h)(−n)J_d
+  + h sα [cγ2, sγ2, 0]ᵀ J_γ2, and J_ℓ2 with the signs of the two ℓB terms flipped;
+  ``jacobian="printed"`` is the paper's printed form (ℓB/2d block with flipped sign, no
+  (ℓB/2d²) term, coefficient d/4h instead of (d − ℓB)/4h; NOTES §2.3). With λ = ½ the two
+  forms of J_ℓ differ only by (ℓB/4h)(−n)J_d. A_ℓ = h [cα sγ2, −cα cγ2, sα]ᵀ α̇.
+- Collision avoidance (Section 3.3, eqs. (8)–(9)): formation centre ξ_c = (ξ1 + ξ2 + ξ_ℓ)/3,
+  V = Σ V_i, V_i = exp(−Σ_k (ξ_c,k − ξ_o,k)^n / a_k), set to 0 (with its Jacobian) when
+  V_i < ς; J_Vi = −⅓ a_iᵀ(J_ℓ + [I 0 I 0]), A_Vi = a_iᵀ(ξ̇_o,i − ⅓A_ℓ),
+  a_i = n V_i [(ξ_c,k − ξ_o,k)^(n−1)/a_k]_k.
+- UAV yaws (Section 3.4): J_ψ1 = e4, J_ψ2 = e8 (NOTES §2.2).
+- Ground robots (Section 3.5): ξ_m = (ξ_m1 + ξ_m2)/2, d_m = ‖ξ_m1 − ξ_m2‖,
+  γ_m = atan2(y_m2 − y_m1, x_m2 − x_m1), with J_m, J_dm, J_γm (rows of 4).
+- Measured quantities (NOTES §3): :func:`measured_alpha`, :func:`bar_yaw_pitch`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+_I3 = np.eye(3)
+#: [I3 0 I3 0] (3×8): picks ξ1 + ξ2 from q̇
+SUM_POS = np.zeros((3, 8))
+SUM_POS[:, 0:3] = _I3
+SUM_POS[:, 4:7] = _I3
+#: [I3 0 −I3 0] (3×8): picks ξ1 − ξ2 from q̇
+DIFF_POS = np.zeros((3, 8))
+DIFF_POS[:, 0:3] = _I3
+DIFF_POS[:, 4:7] = -_I3
+J_PSI1 = np.eye(8)[3]
+J_PSI2 = np.eye(8)[7]
+J4 = np.vstack([J_PSI1, J_PSI2])
+#: minimum horizontal UAV distance, hang depth and robot distance used in denominators (m)
+EPS_DIST = 1e-6
+
+
+def wrap_2pi(a: float) -> float:
+    """Angle wrapped to (−π, π] (yaw errors, NOTES §1)."""
+    return math.pi - (math.pi - a) % (2.0 * math.pi)
+
+
+def wrap_pi(a: float) -> float:
+    """Line-angle error wrapped modulo π to (−π/2, π/2] (γ2, γ_m errors, NOTES §1)."""
+    return 0.5 * math.pi - (0.5 * math.pi - a) % math.pi
+
+
+@dataclass(frozen=True)
+class Geometry:
+    """Model geometry of the controller: ℓB (m), ℓC (m), attachment offset a below each UAV
+    g.c. (m), bar mass split λ (UAV 2's share of ξ_ℓ)."""
+
+    bar_length: float = 2.0
+    cable_length: float = 4.0
+    attach_offset: float = 0.25
+    lam: float = 0.5
+
+
+@dataclass
+class Formation:
+    """UAV formation variables (Section 3.1). Rows J_* are (8,)."""
+
+    d: float
+    gamma1: float
+    gamma2: float
+    J_d: np.ndarray
+    J_gamma1: np.ndarray
+    J_gamma2: np.ndarray
+
+
+def formation(q: np.ndarray) -> Formation:
+    """d (m), γ1, γ2 (rad) and J_d, J_γ1, J_γ2 ((8,) each) at q (8,)."""
+    dx, dy, dz = q[0] - q[4], q[1] - q[5], q[2] - q[6]  # ξ1 − ξ2
+    d = math.sqrt(dx * dx + dy * dy + dz * dz)
+    d = max(d, EPS_DIST)
+    rho2 = max(dx * dx + dy * dy, EPS_DIST**2)
+    rho = math.sqrt(rho2)
+    J_d = np.array([dx, dy, dz, 0.0, -dx, -dy, -dz, 0.0]) / d
+    # γ1 = asin((z2 − z1)/d); J_γ1 = (1/ρ)[0 0 −1 0 | 0 0 1 0] + ((z1 − z2)/(dρ)) J_d (NOTES §2.1)
+    gamma1 = math.asin(max(-1.0, min(1.0, -dz / d)))
+    J_g1 = (dz / (d * rho)) * J_d
+    J_g1[2] -= 1.0 / rho
+    J_g1[6] += 1.0 / rho
+    # γ2 = atan2(y2 − y1, x2 − x1); J_γ2 = (1/ρ²)[y2−y1, x1−x2, 0, 0 | y1−y2, x2−x1, 0, 0]
+    gamma2 = math.atan2(-dy, -dx)
+    J_g2 = np.array([-dy, dx, 0.0, 0.0, dy, -dx, 0.0, 0.0]) / rho2
+    return Formation(d, gamma1, gamma2, J_d, J_g1, J_g2)
+
+
+@dataclass
+class BarModel:
+    """Model of the bar (eqs. (4)–(7)): joint points, g.c., Jacobians (3×8), A_ℓ (3,), h."""
+
+    xi_l1: np.ndarray
+    xi_l2: np.ndarray
+    xi_l: np.ndarray
+    J_l1: np.ndarray
+    J_l2: np.ndarray
+    J_l: np.ndarray
+    A_l: np.ndarray
+    h: float
+
+
+def bar_model(
+    q: np.ndarray,
+    alpha: float,
+    alpha_dot: float,
+    geom: Geometry,
+    jacobian: Literal["exact", "printed"] = "exact",
+    form: Formation | None = None,
+) -> BarModel:
+    """Joint points and bar g.c. of eqs. (4)–(5) and their Jacobians (NOTES §2.3, §3).
+
+    Inputs: q (8,) [m, rad]; α, α̇ (rad, rad/s) lateral pendular angle and rate; geom; jacobian
+    "exact" | "printed"; form (optional, :func:`formation` at q, to avoid recomputing it).
+    Returns :class:`BarModel` (positions m, world ENU; J (3, 8); A_ℓ (3,) m/s).
+    """
+    f = form if form is not None else formation(q)
+    lB, lC, lam = geom.bar_length, geom.cable_length, geom.lam
+    d = f.d
+    p1 = q[0:3].copy()
+    p2 = q[4:7].copy()
+    p1[2] -= geom.attach_offset
+    p2[2] -= geom.attach_offset
+    h2 = lC * lC - 0.25 * (d - lB) ** 2
+    h = math.sqrt(max(h2, EPS_DIST**2))
+    sa, ca = math.sin(alpha), math.cos(alpha)
+    s2, c2 = math.sin(f.gamma2), math.cos(f.gamma2)
+    n = np.array([sa * s2, -sa * c2, -ca])
+    mid = 0.5 * (p1 + p2)
+    diff = p1 - p2
+    k = lB / (2.0 * d)
+    xi_l1 = mid + k * diff + h * n
+    xi_l2 = mid - k * diff + h * n
+    xi_l = (1.0 - lam) * xi_l1 + lam * xi_l2
+    common = 0.5 * SUM_POS + h * sa * np.outer([c2, s2, 0.0], f.J_gamma2)
+    if jacobian == "exact":
+        common = common + ((d - lB) / (4.0 * h)) * np.outer(-n, f.J_d)
+        end = k * DIFF_POS - (lB / (2.0 * d * d)) * np.outer(diff, f.J_d)
+    elif jacobian == "printed":
+        common = common + (d / (4.0 * h)) * np.outer(-n, f.J_d)
+        end = -k * DIFF_POS
+    else:
+        raise ValueError(f"controller.jacobian: expected 'exact' or 'printed', got {jacobian!r}")
+    J_l1 = common + end
+    J_l2 = common - end
+    J_l = (1.0 - lam) * J_l1 + lam * J_l2
+    A_l = h * np.array([ca * s2, -ca * c2, sa]) * alpha_dot
+    return BarModel(xi_l1, xi_l2, xi_l, J_l1, J_l2, J_l, A_l, h)
+
+
+@dataclass(frozen=True)
+class FieldParams:
+    """Potential-field parameters (eq. (8)): exponent n (even), a = (a_x, a_y, a_z), ς, k_V."""
+
+    n: int = 2
+    a: tuple[float, float, float] = (2.5, 2.5, 4.0)
+    varsigma: float = 0.001
+
+
+@dataclass
+class Potential:
+    """Collision-avoidance task: V, J_V (8,), A_V, per-obstacle V_i (after the ς cut-off),
+    formation centre ξ_c (3,)."""
+
+    V: float
+    J_V: np.ndarray
+    A_V: float
+    V_i: np.ndarray
+    xi_c: np.ndarray
+
+
+def potential(
+    q: np.ndarray,
+    bar: BarModel,
+    obstacles: np.ndarray | None,
+    obstacle_velocities: np.ndarray | None,
+    field: FieldParams,
+) -> Potential:
+    """V, J_V, A_V of eqs. (8)–(9) at q (8,) with the bar model ``bar`` (from the same q, α, α̇).
+
+    obstacles (N, 3) m and obstacle_velocities (N, 3) m/s, world ENU (None or N = 0: V = 0).
+    """
+    xi_c = (q[0:3] + q[4:7] + bar.xi_l) / 3.0
+    J_V = np.zeros(8)
+    if obstacles is None or len(obstacles) == 0:
+        return Potential(0.0, J_V, 0.0, np.zeros(0), xi_c)
+    P = np.asarray(obstacles, float).reshape(-1, 3)
+    Vo = np.zeros_like(P) if obstacle_velocities is None else np.asarray(obstacle_velocities, float).reshape(-1, 3)
+    a = np.asarray(field.a, float)
+    n = field.n
+    r = xi_c - P  # (N, 3)
+    Vi = np.exp(-((r**n) / a).sum(axis=1))
+    Vi[Vi < field.varsigma] = 0.0
+    if not Vi.any():
+        return Potential(0.0, J_V, 0.0, Vi, xi_c)
+    ai = n * Vi[:, None] * r ** (n - 1) / a  # (N, 3)
+    asum = ai.sum(axis=0)
+    J_c = (bar.J_l + SUM_POS) / 3.0
+    J_V = -asum @ J_c
+    A_V = float((ai * Vo).sum() - asum @ bar.A_l / 3.0)
+    return Potential(float(Vi.sum()), J_V, A_V, Vi, xi_c)
+
+
+@dataclass
+class Robots:
+    """Ground-robot formation (Section 3.5): ξ_m (2,), d_m, γ_m; J_m (2×4), J_dm, J_γm (4,)."""
+
+    xi_m: np.ndarray
+    dm: float
+    gamma_m: float
+    J_m: np.ndarray
+    J_dm: np.ndarray
+    J_gamma_m: np.ndarray
+
+
+J_M = 0.5 * np.hstack([np.eye(2), np.eye(2)])
+
+
+def robots(qm: np.ndarray) -> Robots:
+    """Midpoint, distance, relative orientation and their Jacobians at q_m (4,) m."""
+    dx, dy = qm[0] - qm[2], qm[1] - qm[3]  # ξ_m1 − ξ_m2
+    d2 = max(dx * dx + dy * dy, EPS_DIST**2)
+    dm = math.sqrt(d2)
+    J_dm = np.array([dx, dy, -dx, -dy]) / dm
+    J_gm = np.array([-dy, dx, dy, -dx]) / d2
+    return Robots(0.5 * (qm[0:2] + qm[2:4]), dm, math.atan2(-dy, -dx), J_M, J_dm, J_gm)
+
+
+def bar_yaw_pitch(end1: np.ndarray, end2: np.ndarray) -> tuple[float, float]:
+    """Bar yaw atan2(Δy, Δx) and pitch asin(Δz/‖Δ‖), Δ = end2 − end1 (NOTES §3), rad."""
+    D = np.asarray(end2, float) - np.asarray(end1, float)
+    L = float(np.linalg.norm(D))
+    if L < EPS_DIST:
+        return 0.0, 0.0
+    return math.atan2(D[1], D[0]), math.asin(max(-1.0, min(1.0, D[2] / L)))
+
+
+def measured_alpha(xi1: np.ndarray, xi2: np.ndarray, end1: np.ndarray, end2: np.ndarray) -> float:
+    """α from points (NOTES §3): m = (ξ1 + ξ2)/2, c = (end1 + end2)/2, r = c − m,
+    e⊥ = [sγ2, −cγ2, 0] with γ2 = atan2(y2 − y1, x2 − x1) of the UAVs; α = atan2(r·e⊥, −r·ẑ)."""
+    xi1, xi2 = np.asarray(xi1, float), np.asarray(xi2, float)
+    r = 0.5 * (np.asarray(end1, float) + np.asarray(end2, float)) - 0.5 * (xi1 + xi2)
+    g2 = math.atan2(xi2[1] - xi1[1], xi2[0] - xi1[0])
+    return math.atan2(r[0] * math.sin(g2) - r[1] * math.cos(g2), -r[2])

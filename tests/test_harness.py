@@ -1,0 +1,177 @@
+"""Kinematic closed-loop harness on the paper scenario (issue 6 acceptance, Section 4.3 bounds)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from barlift.controller import tasks as tk
+from barlift.controller.formation import ControllerParams, LandingParams
+from barlift.controller.harness import HangingBar, HangingBarParams, run_harness, summary
+
+DT = 0.02
+P = ControllerParams()
+L = LandingParams()
+
+
+@pytest.fixture(scope="module")
+def paper():
+    return run_harness(duration=175.0, dt=DT)
+
+
+def _windows(t, mask, gap=1.0):
+    idx = np.flatnonzero(mask)
+    if not idx.size:
+        return []
+    out, start, prev = [], idx[0], idx[0]
+    for i in idx[1:]:
+        if t[i] - t[prev] > gap:
+            out.append((t[start], t[prev]))
+            start = i
+        prev = i
+    out.append((t[start], t[prev]))
+    return out
+
+
+def test_paper_obstacle_encounters_V_small(paper):
+    t, V = paper["t"], paper["V"]
+    wins = _windows(t, V > 0)
+    # both encounters happen: the dynamic obstacle early (paper ≈ 7–12 s), the static one
+    # around the eight's crossing at 45 s (paper ≈ 41–49 s)
+    assert any(a < 12 and b > 6 for a, b in wins), wins
+    assert any(a < 47 and b > 42 for a, b in wins), wins
+    # with perfect tracking V̇ = −k_V V once V ≥ ς: V never rises much above ς (and < 0.1)
+    assert V.max() < 0.1
+    assert V.max() < 2 * P.varsigma
+
+
+def test_paper_distance_band(paper):
+    # d stays in [d_min, d_max] up to the second-order drift of constant-velocity steps: a
+    # segment turning at ω grows by d(ωΔt)²/2 per step, balanced by the band law's slope
+    # k_d1 k_d2 → overshoot ≤ d_max ω² Δt / (2 k_d1 k_d2) with ω ≤ k_γ2,1 + max|θ̇*| ≈ 0.56 rad/s
+    w = P.k_gamma2[0] + 0.5 / 9.0
+    tol = P.d_max * w * w * DT / (2 * P.k_d[0] * P.k_d[1])
+    d = paper["d"]
+    assert d.min() >= P.d_min - tol and d.max() <= P.d_max + tol, (d.min(), d.max(), tol)
+    nav = paper["stage"] == "navigation"
+    assert d[nav].max() <= P.d_max + 0.005
+
+
+def test_paper_switch_and_landing(paper):
+    s = summary(paper)
+    assert s["switch_time"] is not None and abs(s["switch_time"] - 134.1) < 2.0
+    stages = [x for i, x in enumerate(paper["stage"]) if i == 0 or x != paper["stage"][i - 1]]
+    assert stages == ["navigation", "landing", "touchdown", "settled"]
+    assert paper["touchdown_time"] < paper["settled_time"] < 175.0
+    kinds = [e[1] for e in paper["events"]]
+    assert kinds == ["stage_switch", "touchdown", "settled"]
+    # by 175 s the bar rests on the platforms: centre at the landing height h_r ...
+    t = paper["t"]
+    end = t >= 174.0
+    bc, mid = paper["bar_center"][end], paper["robot_mid"][end]
+    assert np.abs(bc[:, 2] - L.h_r).max() < 0.05
+    # ... and over the robots' midpoint within the touchdown tolerance (once both ends are down
+    # the bar moves with the robots: the x-y offset at contact is kept)
+    assert np.hypot(*(bc[:, :2] - mid).T).max() < L.touchdown_xy
+    # each end carries (about) half the bar's weight once settled
+    cf = paper["contact_force"][end]
+    W = 4.75 * 9.7917
+    assert np.all(cf >= L.settle_fraction * W)
+
+
+def test_paper_tight_touchdown_reaches_5cm():
+    """Issue acceptance: by 175 s the bar centre is within 5 cm (x-y) of the robots' midpoint.
+    With the paper's gains the x-y error decays at k_ℓx,1 k_ℓx,2 = 0.19 /s, so the offset at
+    contact is set by the touchdown threshold: 10 cm (NOTES default) leaves ≈ 9 cm, 5 cm < 5 cm."""
+    r = run_harness(landing=LandingParams(touchdown_xy=0.05), duration=175.0, dt=DT)
+    assert r["settled_time"] is not None and r["settled_time"] < 175.0
+    end = r["t"] >= 174.0
+    bc, mid = r["bar_center"][end], r["robot_mid"][end]
+    assert np.hypot(*(bc[:, :2] - mid).T).max() < 0.05
+    assert np.abs(bc[:, 2] - L.h_r).max() < 0.05
+
+
+def test_paper_weight_share_and_tracking(paper):
+    t, F = paper["t"], paper["force_filtered"]
+    share = F[:, 0] / F.sum(axis=1)
+    m = (t >= 35) & (t <= 40)
+    assert np.abs(share[m] - 0.6).max() < 0.02  # ρ = 3/5 before 45 s
+    m = (t >= 80) & (t <= 130)
+    assert np.abs(share[m] - 0.5).max() < 0.01  # ρ = 1/2 after
+    m = (t >= 100) & (t <= 134)
+    e = paper["errors"]
+    assert np.hypot(e["x"][m], e["y"][m]).max() < 0.02
+    assert np.abs(e["z"][m]).max() < 0.02
+    assert np.abs(e["gamma2"][m]).max() < 0.01
+    assert max(np.abs(e["psi1"][m]).max(), np.abs(e["psi2"][m]).max()) < 0.01
+
+
+def _vtilde(t, q):
+    """Bounded velocity error: pushes the UAVs apart (J_d ṽ ≈ −0.2 m/s) plus slow wobbles."""
+    f = tk.formation(q)
+    wob = np.array([math.sin(0.7 * t), math.cos(0.5 * t), 0.5 * math.sin(0.3 * t), 0.02 * math.sin(t),
+                    -math.sin(0.6 * t), math.cos(0.4 * t), -0.5 * math.sin(0.2 * t), 0.02 * math.cos(t)])
+    return -0.1 * f.J_d + 0.05 * wob
+
+
+def test_error_bounds_with_velocity_error():
+    """Section 4.3: with q̇ = v_c − ṽ, |tanh(k_d2 d̃)| ≤ ‖J_d ṽ‖∞ / k_d1 and V ≤ ‖J1 ṽ‖∞ / k_V
+    (ultimate bounds; the states start inside them, so they hold throughout, up to O(Δt))."""
+    r = run_harness(duration=60.0, dt=DT, velocity_error=_vtilde)
+    d = r["d"]
+    dt_ = np.where(d > P.d_max, P.d_max - d, np.where(d < P.d_min, P.d_min - d, 0.0))
+    lhs = np.abs(np.tanh(P.k_d[1] * dt_))
+    bound = np.maximum.accumulate(r["Jd_vt"]) / P.k_d[0]
+    assert lhs.max() > 0.5 * bound.max()  # the error really pushes d out of the band
+    assert np.all(lhs <= bound + 0.01)
+    # V: V̇ = −k_V V − J1 ṽ once V ≥ ς, so V ≤ max(V at entry, sup ‖J1 ṽ‖ / k_V)
+    t, V = r["t"], r["V"]
+    wins = _windows(t, V > 0)
+    assert len(wins) >= 2
+    for a, b in wins:
+        m = (t >= a) & (t <= b)
+        entry = V[m][:3].max()
+        assert V[m].max() <= max(entry, r["J1_vt"][m].max() / P.k_v) * 1.05 + 1e-5
+
+
+def test_coupled_swing_without_swing_feedforward():
+    """With the swing driven by the UAVs' own (perfectly tracked) motion, the A_ℓ feedforward
+    closes a loop of gain a_l_gain through the pendulum: moving the suspension against the
+    measured swing changes the measured swing rate itself (with a_l_gain = 1 it diverges — not
+    run here). Without it (a_l_gain = 0) the swing stays small and the bar on its reference."""
+    r = run_harness(ControllerParams(a_l_gain=0.0), bar=HangingBarParams(swing="coupled"), duration=40.0, dt=DT)
+    assert np.abs(r["alpha"]).max() < 0.3
+    m = r["t"] >= 30
+    assert np.hypot(r["errors"]["x"][m], r["errors"]["y"][m]).max() < 1.0
+
+
+def test_hanging_bar_statics():
+    hb = HangingBar(HangingBarParams())
+    W = 4.75 * 9.7917
+    p1, p2 = np.array([0.0, -2.0, 10.0]), np.array([0.0, 2.0, 10.0])
+    ends, T = hb.equilibrium(p1, p2)
+    assert abs(np.linalg.norm(ends[0] - ends[1]) - 2.0) < 1e-9
+    for e, p in zip(ends, (p1, p2)):
+        assert abs(np.linalg.norm(e - p) - 4.0) < 1e-9
+    U = [(p - e) / 4.0 for e, p in zip(ends, (p1, p2))]
+    assert abs(T[0] * U[0][2] + T[1] * U[1][2] - W) < 1e-9 and abs(T[0] - T[1]) < 1e-9
+    # the higher UAV carries more of the weight (what the weight-distribution task uses)
+    ends, T = hb.equilibrium(p1, p2 + [0, 0, 0.5])
+    assert T[1] > T[0]
+    assert abs(T[0] * (p1 - ends[0])[2] / 4 + T[1] * (p2 + [0, 0, 0.5] - ends[1])[2] / 4 - W) < 1e-6
+
+
+def test_hanging_bar_swing_period():
+    """Free lateral swing, no damping: period 2π√(L/g) with L the hang depth."""
+    p = HangingBarParams(zeta=0.0)
+    hb = HangingBar(p, alpha0=0.05)
+    q = np.array([0.0, -2.0, 10.0, 0.0, 0.0, 2.0, 10.0, 0.0])
+    a = []
+    for _ in range(1500):
+        a.append(hb.step(q, np.zeros(8), 0.005, np.zeros(3), None)["alpha"])
+    a = np.array(a)
+    zc = np.flatnonzero((a[:-1] < 0) & (a[1:] >= 0))
+    T_meas = (zc[-1] - zc[0]) * 0.005 / (len(zc) - 1)
+    Lh = math.sqrt(16 - 1)
+    assert abs(T_meas - 2 * math.pi * math.sqrt(Lh / p.g)) < 0.02 * T_meas

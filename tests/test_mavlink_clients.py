@@ -1,0 +1,209 @@
+"""MAVLink vehicle endpoint against clients barlift did not write (issue 8): the ``mavsdk`` Python
+package (4.x native API) arms a simulated UAV and flies it with offboard velocity setpoints;
+MAVProxy (headless) routes between a vehicle endpoint and a pymavlink ground station. Each client
+runs as its own process; the test checks that every socket it holds is bound to loopback.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import math
+import os
+import socket
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+from barlift.bridges.mavlink_common import mavlink as M
+
+from .test_mavlink import DT, Rig, VehicleSide, assert_loopback, drain, free_port, proc_inet_sockets, scenario
+
+
+def _spawn(args, cwd=None) -> subprocess.Popen:
+    p = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, cwd=cwd)
+    os.set_blocking(p.stdout.fileno(), False)
+    return p
+
+
+def _stop(p: subprocess.Popen) -> str:
+    if p.poll() is None:
+        p.terminate()
+        try:
+            p.wait(5)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait(5)
+    rest = p.stdout.read() or b""
+    p.stdout.close()
+    return rest.decode(errors="replace")
+
+
+class Lines:
+    """Non-blocking reader of a subprocess's output lines."""
+
+    def __init__(self, p):
+        self.p, self.buf, self.lines = p, b"", []
+
+    def __call__(self, t=None, dt=None):
+        data = self.p.stdout.read()
+        if data:
+            self.buf += data
+            *done, self.buf = self.buf.split(b"\n")
+            self.lines += [d.decode(errors="replace") for d in done]
+
+    def json(self) -> dict:
+        out = {}
+        for line in self.lines:
+            if line.startswith("{"):
+                out.update(json.loads(line))
+        return out
+
+
+MAVSDK_CLIENT = textwrap.dedent(
+    """
+    import json, sys, time
+    from mavsdk import ComponentType, Configuration, Mavsdk
+    from mavsdk.plugins.action import Action
+    from mavsdk.plugins.offboard import Offboard, VelocityBodyYawspeed
+    from mavsdk.plugins.telemetry import Telemetry
+
+    def say(**kw):
+        print(json.dumps(kw), flush=True)
+
+    m = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+    say(connection=int(m.add_any_connection("udpin://127.0.0.1:" + sys.argv[1])))
+    system = m.first_autopilot(timeout_s=10.0)
+    say(discovered=system is not None)
+    tel, action, offboard = Telemetry(system), Action(system), Offboard(system)
+    time.sleep(0.5)
+    say(armed_before=bool(tel.armed()))
+    action.arm()
+    time.sleep(0.3)
+    say(armed=bool(tel.armed()))
+    offboard.set_velocity_body(VelocityBodyYawspeed(1.0, 0.5, -0.3, 0.0))
+    offboard.start()
+    say(started=True)
+    time.sleep(3.0)
+    pv = tel.position_velocity_ned()
+    say(mode=int(tel.flight_mode()), vel_ned=[pv.velocity.north_m_s, pv.velocity.east_m_s, pv.velocity.down_m_s])
+    offboard.stop()
+    time.sleep(0.3)
+    say(stopped=True, mode_after=int(tel.flight_mode()))
+    m.destroy()
+    """
+)
+
+
+@pytest.mark.skipif(importlib.util.find_spec("mavsdk") is None, reason="the mavsdk package is not installed (pip install mavsdk)")
+@pytest.mark.parametrize("family", ["px4", "ardupilot"])
+def test_mavsdk_arms_and_flies_offboard_velocity(family, tmp_path):
+    from mavsdk.plugins.telemetry import FlightMode
+
+    port = free_port()
+    rig = Rig()
+    psi = 0.7
+    veh = VehicleSide(rig, scenario({"role": "vehicle", "endpoint": f"udpout:127.0.0.1:{port}", "family": family,
+                                     "commander": "mavlink", "armed": False}, position=(0.0, 0.0, 0.0), yaw=psi))
+    (tmp_path / "client.py").write_text(MAVSDK_CLIENT)
+    proc = _spawn([sys.executable, str(tmp_path / "client.py"), str(port)])
+    out = Lines(proc)
+    rig.parts = [veh, out]
+    socks = {}
+    try:
+        rig.run_until(lambda: "started" in out.json() or proc.poll() is not None, 25.0, "MAVSDK offboard start")
+        assert "started" in out.json(), out.lines
+        socks = proc_inet_sockets(proc.pid)
+        rig.run_until(lambda: "stopped" in out.json() or proc.poll() is not None, 10.0, "MAVSDK offboard stop")
+        res = out.json()
+        assert res.get("stopped"), out.lines
+        assert res["discovered"] and not res["armed_before"] and res["armed"] and veh.node.armed
+        assert res["mode"] == FlightMode.OFFBOARD
+        # body velocity (forward 1, right 0.5, up 0.3) at heading psi -> ENU, then NED as MAVSDK saw it
+        want = np.array([math.cos(psi) + 0.5 * math.sin(psi), math.sin(psi) - 0.5 * math.cos(psi), 0.3])
+        assert res["vel_ned"] == pytest.approx([want[1], want[0], -want[2]], abs=0.2)
+        st = veh.node.status()
+        assert st["setpoints"] > 30 and st["setpoints_ignored"] == 0 and st["rejected"] == 0
+        assert st["mode"] == ("AUTO.LOITER" if family == "px4" else "BRAKE") and veh.mux.source == "hold"
+        assert "armed" in rig.kinds() and veh.uav.p[2] > 0.5  # climbed at 0.3 m/s for 3 s
+        assert socks, "no socket seen in the MAVSDK process"
+        assert_loopback(socks)
+        print("MAVSDK sockets:", sorted(socks.values()))
+    finally:
+        text = _stop(proc)
+        veh.node.close()
+    assert "Traceback" not in text, text
+
+
+@pytest.mark.skipif(importlib.util.find_spec("MAVProxy") is None,
+                    reason="MAVProxy is not installed (pip install --no-deps mavproxy pyserial)")
+def test_mavproxy_routes_between_vehicle_and_ground_station(tmp_path):
+    """vehicle endpoint (tcpin) <- MAVProxy --master tcp, --out tcpin -> pymavlink GCS (tcp).
+    TCP on both sides, so MAVProxy binds nothing but loopback (its udpout would bind 0.0.0.0)."""
+    from pymavlink import mavutil
+
+    vport, oport = free_port(socket.SOCK_STREAM), free_port(socket.SOCK_STREAM)
+    rig = Rig()
+    veh = VehicleSide(rig, scenario({"role": "vehicle", "endpoint": f"tcpin:127.0.0.1:{vport}", "commander": "mavlink"},
+                                    model="xcell", position=(1.0, 2.0, 5.0), yaw=-0.4))
+    proc = _spawn(
+        [sys.executable, "-m", "MAVProxy.mavproxy", f"--master=tcp:127.0.0.1:{vport}", f"--out=tcpin:127.0.0.1:{oport}",
+         "--daemon", "--mav20", f"--state-basedir={tmp_path}", f"--logfile={tmp_path / 'mav.tlog'}",
+         "--default-modules=link,signing,log,mode,arm,cmdlong"],
+        cwd=tmp_path,
+    )
+    out = Lines(proc)
+    rig.parts = [veh, out]
+    g = None
+    try:
+        def gcs_up():
+            nonlocal g
+            if proc.poll() is not None:
+                return True
+            try:
+                socket.create_connection(("127.0.0.1", oport), timeout=0.05).close()
+            except OSError:
+                return False
+            g = mavutil.mavlink_connection(f"tcp:127.0.0.1:{oport}", source_system=250, source_component=190)
+            return True
+
+        rig.run_until(gcs_up, 25.0, "MAVProxy's --out port")
+        assert g is not None, out.lines
+        got: dict[str, list] = {}
+
+        def pump(t, dt):
+            for m in drain(g):
+                got.setdefault(m.get_type(), []).append(m)
+
+        rig.parts.append(pump)
+        rig.run_until(lambda: any(h.get_srcSystem() == 1 for h in got.get("HEARTBEAT", [])), 10.0, "the vehicle's HEARTBEAT")
+        hb = [h for h in got["HEARTBEAT"] if h.get_srcSystem() == 1][-1]
+        assert (hb.type, hb.autopilot) == (M.MAV_TYPE_HELICOPTER, M.MAV_AUTOPILOT_ARDUPILOTMEGA)
+        g.mav.command_long_send(1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+        g.mav.command_long_send(1, 1, M.MAV_CMD_DO_SET_MODE, 0, 1, M.COPTER_MODE_GUIDED, 0, 0, 0, 0, 0)
+        rig.run_until(lambda: len(got.get("COMMAND_ACK", [])) >= 2, 5.0, "two COMMAND_ACKs through MAVProxy")
+        assert {(a.command, a.result) for a in got["COMMAND_ACK"]} == {(400, 0), (176, 0)}
+        for _ in range(int(2.0 / DT)):  # 1.0 m/s north, 0.5 m/s east, 0.2 m/s down, through MAVProxy
+            g.mav.set_position_target_local_ned_send(0, 1, 1, M.MAV_FRAME_LOCAL_NED, 3527, 0, 0, 0, 1.0, 0.5, 0.2,
+                                                     0, 0, 0, 0, 0)
+            rig.tick()
+        u = veh.uav
+        assert u.v == pytest.approx([0.5, 1.0, -0.2], abs=0.05)
+        lp = got["LOCAL_POSITION_NED"][-1]
+        assert [lp.vx, lp.vy, lp.vz] == pytest.approx([1.0, 0.5, 0.2], abs=0.05)
+        assert [lp.x, lp.y, lp.z] == pytest.approx([u.p[1], u.p[0], -u.p[2]], abs=0.1)
+        assert veh.node.status()["commander"] == "mavlink" and veh.node.status()["peers"] == 1
+        socks = proc_inet_sockets(proc.pid)
+        assert len(socks) >= 3  # master client, out listener, out client
+        assert_loopback(socks)
+        print("MAVProxy sockets:", sorted(socks.values()))
+    finally:
+        if g is not None:
+            g.close()
+        text = _stop(proc)
+        veh.node.close()
+    text = "\n".join(out.lines) + text
+    assert "Detected vehicle 1:1" in text, text
+    assert (tmp_path / "mav.tlog").stat().st_size > 0

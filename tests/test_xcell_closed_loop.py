@@ -1,0 +1,132 @@
+"""X-Cell model + adaptation stage in closed loop, direct calls (no bus): issue 4 acceptance.
+
+From hover: 2 m/s steps north (+y ENU) and east (+x ENU) and a 1 m/s climb reach 90 % within
+2.5 s with overshoot < 25 %, with and without a constant 25 N downward load at the attachment
+point; in a steady 5.5 m/s wind, station keeping drifts < 0.1 m/s. Model exchange 1 ms,
+controller every 5 ms (its default period), paper scenario air density and gravity."""
+
+import math
+
+import numpy as np
+import pytest
+from barlift.controller.adaptation_xcell import XCellAdaptation, XCellCascadeParams
+from barlift.sims import frames
+from barlift.sims.xcell import XCell, XCellParams
+
+RHO, G = 1.151, 9.7917
+DT = 0.001
+T_STEP = 5.0  # s of settling (load transient) before the step
+
+
+def fly(cmd_of_t, duration, *, load=0.0, wind=(0.0, 0.0, 0.0), yaw=0.0, tail="linear", hint=False):
+    """Closed loop; returns (t, velocity ENU, yaw, rotor speed, last attitude target)."""
+    p = XCellParams(tail_rotor=tail)
+    heli = XCell(p, rho=RHO, g=G, position=[0.0, 0.0, 10.0], velocity=[0.0, 0.0, 0.0], yaw=yaw,
+                 attach_offset=0.25)
+    cas = XCellCascadeParams()
+    ap = XCellAdaptation(cas, p, rho=RHO, g=G)
+    f = np.array([0.0, 0.0, -load])
+    w = np.asarray(wind, float)
+    every = int(round(cas.period / DT))
+    n = int(round(duration / DT))
+    ts, vs, yaws, oms = np.empty(n), np.empty((n, 3)), np.empty(n), np.empty(n)
+    act = tgt = None
+    for k in range(n):
+        t = k * DT
+        st = heli.state()
+        if k % every == 0:
+            act, tgt = ap.update(cas.period, cmd_of_t(t), st, f_ext=f if hint else None)
+        heli.step(DT, act, f, w)
+        ts[k], vs[k], yaws[k], oms[k] = t, st["velocity"], st["yaw"], st["rotor_speed"]
+    return ts, vs, yaws, oms, tgt
+
+
+def step_metrics(t, y, amp):
+    m = t >= T_STEP
+    tt, yy = t[m] - T_STEP, y[m] / amp
+    above = np.nonzero(yy >= 0.9)[0]
+    rise = tt[above[0]] if above.size else math.inf
+    return rise, yy.max() - 1.0
+
+
+CASES = [("north", 1, 2.0), ("east", 0, 2.0), ("climb", 2, 1.0)]
+
+
+@pytest.mark.parametrize("load", [0.0, 25.0], ids=["no-load", "25N-load"])
+@pytest.mark.parametrize("name,axis,amp", CASES, ids=[c[0] for c in CASES])
+def test_velocity_step(name, axis, amp, load):
+    def cmd(t):
+        c = np.zeros(4)
+        if t >= T_STEP:
+            c[axis] = amp
+        return c
+
+    t, v, yaw, om, _ = fly(cmd, T_STEP + 5.0, load=load)
+    rise, over = step_metrics(t, v[:, axis], amp)
+    assert rise < 2.5, f"{name}: 90 % after {rise:.2f} s"
+    assert over < 0.25, f"{name}: overshoot {100 * over:.1f} %"
+    # settled on the command at the end, other axes small throughout the step
+    end = t >= t[-1] - 1.0
+    assert np.all(np.abs(v[end, axis] - amp) < 0.1 * amp)
+    others = [i for i in range(3) if i != axis]
+    assert np.max(np.abs(v[t >= T_STEP][:, others])) < 0.3
+    assert np.max(np.abs(np.unwrap(yaw))) < math.radians(15)
+    # governor: the rotor speed is back near Ω_nom at the end (climb droops it most)
+    assert abs(om[-1] - XCellParams().omega_nom) < 0.5
+
+
+def test_north_step_nonlinear_tail_rotor():
+    def cmd(t):
+        return np.array([0.0, 2.0 if t >= T_STEP else 0.0, 0.0, 0.0])
+
+    t, v, _, _, _ = fly(cmd, T_STEP + 4.0, tail="nonlinear")
+    rise, over = step_metrics(t, v[:, 1], 2.0)
+    assert rise < 2.5 and over < 0.25
+
+
+@pytest.mark.parametrize("yaw", [0.0, math.pi / 2], ids=["tail-wind", "cross-wind"])
+def test_station_keeping_in_steady_wind(yaw):
+    """5.5 m/s wind toward +x (paper); after the onset transient the drift is < 0.1 m/s."""
+    t, v, _, _, tgt = fly(lambda t: np.zeros(4), 12.0, wind=(5.5, 0.0, 0.0), yaw=yaw)
+    late = t >= 8.0
+    assert np.max(np.linalg.norm(v[late], axis=1)) < 0.1
+    # the attitude target leans into the wind: thrust axis tilted toward −x ENU relative to the
+    # calm-air hover attitude (which hangs right side down)
+    calm = XCell(XCellParams(), rho=RHO, g=G, position=[0, 0, 10], velocity=[0, 0, 0], yaw=yaw, attach_offset=0.25)
+    R0 = frames.quat_to_matrix(calm.state()["quaternion"])
+    R = frames.quat_to_matrix(tgt["quaternion"])
+    assert R[0, 2] < R0[0, 2] - 0.02
+
+
+def test_attitude_target_and_outputs_at_hover():
+    p = XCellParams()
+    heli = XCell(p, rho=RHO, g=G, position=[0, 0, 10], velocity=[0, 0, 0], yaw=0.7, attach_offset=0.25)
+    ap = XCellAdaptation(XCellCascadeParams(), p, rho=RHO, g=G)
+    act, tgt = ap.update(0.005, np.array([0.0, 0.0, 0.0, 0.2]), heli.state())
+    assert set(act) >= {"collective", "lon", "lat", "pedal", "throttle"}
+    tp = heli.trim_point
+    assert act["collective"] == pytest.approx(tp["collective"], abs=1e-3)
+    assert act["lat"] == pytest.approx(tp["lat"], abs=1e-3)
+    assert act["pedal"] < tp["pedal"]  # positive ENU yaw rate = counter-clockwise = nose left
+    q = np.array(tgt["quaternion"])
+    assert np.linalg.norm(q) == pytest.approx(1.0, abs=1e-12)
+    assert frames.yaw_of_quaternion(q) == pytest.approx(0.7 + 0.2 * 0.005, abs=1e-6)
+    assert tgt["yaw_rate"] == pytest.approx(0.2 + XCellCascadeParams().k_psi * 0.2 * 0.005, abs=1e-9)
+    assert tgt["thrust"] == pytest.approx(tp["thrust"], rel=0.01)
+    with pytest.raises(ValueError, match="cmd"):
+        ap.update(0.005, np.zeros(3), heli.state())
+
+
+def test_yaw_rate_command_is_followed():
+    t, v, yaw, _, _ = fly(lambda t: np.array([0.0, 0.0, 0.0, 0.5 if t >= 1.0 else 0.0]), 5.0)
+    rate = np.gradient(np.unwrap(yaw), t)
+    assert np.mean(rate[t >= 3.5]) == pytest.approx(0.5, abs=0.02)
+    assert np.max(np.linalg.norm(v, axis=1)) < 0.3
+
+
+def test_load_hint_reduces_the_load_transient():
+    """With the optional f_ext feed-forward hint the 25 N load barely disturbs the hover."""
+    zero = lambda t: np.zeros(4)  # noqa: E731
+    _, v0, _, _, _ = fly(zero, 3.0, load=25.0)
+    _, v1, _, _, _ = fly(zero, 3.0, load=25.0, hint=True)
+    assert np.max(np.abs(v1[:, 2])) < 0.3 * np.max(np.abs(v0[:, 2]))
