@@ -10,7 +10,9 @@
    ``uav/1/state`` showing the new velocity (both nodes in one thread, stepped at the period).
 3. Sustained telemetry per vehicle: N vehicle endpoints (one process, one thread, stepped at
    0.02 s, telemetry_rate 50 Hz) and one ground-station socket per vehicle; LOCAL_POSITION_NED
-   per vehicle per second and every message per second, plus the node's wall time per step.
+   per vehicle per second and every message per second, plus the node's wall time per step
+   (which includes waiting for the GIL held by the ground-station thread), and the step cost of
+   one vehicle node stepped unpaced in one thread.
 """
 
 from __future__ import annotations
@@ -24,11 +26,12 @@ import threading
 import time
 
 os.environ["MAVLINK20"] = "1"
+from pymavlink.dialects.v20 import common  # noqa: E402
+
 from barlift.bridges.mavlink_fc import MavlinkAutopilotNode  # noqa: E402
 from barlift.bridges.mavlink_vehicle import MavlinkVehicleNode  # noqa: E402
 from barlift.bus.messages import UavCmdVel, UavState  # noqa: E402
 from barlift.deploy.scenario import from_dict  # noqa: E402
-from pymavlink.dialects.v20 import common  # noqa: E402
 
 
 def _port() -> int:
@@ -250,6 +253,28 @@ def telemetry_rate(n_vehicles: int, seconds: float, period: float = 0.02, rate: 
           f"steps {steps / el:6.1f} /s")
 
 
+def step_cost(steps: int) -> None:
+    """Wall time of one vehicle-node step (4 state messages at 50 Hz, one peer), unpaced."""
+    port = _port()
+    veh = MavlinkVehicleNode("veh", _scenario([{"role": "vehicle", "endpoint": f"udpin:127.0.0.1:{port}"}]), {"index": 1})
+    veh.warmup()
+    veh.initial()
+    g = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    g.bind(("127.0.0.1", 0))
+    g.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 16)
+    mav = common.MAVLink(None, srcSystem=250, srcComponent=190)
+    g.sendto(mav.heartbeat_encode(6, 8, 0, 0, 0).pack(mav), ("127.0.0.1", port))
+    kin = Kin()
+    inputs = {"uav/1/state": kin.state(0.0), "uav/1/cmd_vel": None}
+    t0 = time.perf_counter()
+    for k in range(steps):
+        _step(veh, k, k * 0.02, 0.02, inputs)
+    w = (time.perf_counter() - t0) / steps
+    veh.close()
+    g.close()
+    print(f"  vehicle node step, unpaced, one thread: {1e6 * w:.0f} us ({0.02 / w:.0f} vehicles fit a 20 ms period per core)")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="fewer samples, shorter runs")
@@ -265,6 +290,7 @@ def main() -> None:
     for nv in (1, 2, 8):
         telemetry_rate(nv, secs)
     telemetry_rate(1, secs, period=0.002, rate=500.0)
+    step_cost(500 if a.quick else 3000)
 
 
 if __name__ == "__main__":

@@ -18,6 +18,7 @@ import math
 import time
 
 import numpy as np
+
 from barlift.bus.messages import UavState
 from barlift.deploy.scenario import from_dict
 from barlift.sims.payload import Payload, PayloadParams, _integrate, stability_limit

@@ -42,6 +42,8 @@ from pathlib import Path
 # before pymavlink is imported: MAVLink 2 framing for any mavutil user in this process too
 os.environ["MAVLINK20"] = "1"
 
+from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
+
 from barlift.sims.frames import (  # noqa: E402
     attitude,
     body_vec,
@@ -52,7 +54,6 @@ from barlift.sims.frames import (  # noqa: E402
     yaw,
     yaw_of_quaternion,
 )
-from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
 DIALECT = "ardupilotmega"
 

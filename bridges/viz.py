@@ -22,6 +22,7 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
+
 from barlift.bus.messages import (
     ControllerStatus,
     EnvObstacles,

@@ -9,7 +9,7 @@ Decoding validates against the message definition: a payload that fails raises
 from __future__ import annotations
 
 import struct
-from functools import lru_cache
+from functools import cache
 
 import msgspec
 
@@ -34,14 +34,14 @@ def to_json(msg) -> bytes:
     return _JENC.encode(msg)
 
 
-@lru_cache(maxsize=None)
+@cache
 def _decoder(typ: type):
     if typ is dict:
         return msgspec.msgpack.Decoder(dict | list[dict])
     return msgspec.msgpack.Decoder(typ)
 
 
-@lru_cache(maxsize=None)
+@cache
 def topic_type(topic: str) -> type:
     """Message type of a concrete topic; ``dict`` for Foxglove ``viz/*`` topics."""
     if topic.startswith("viz/"):

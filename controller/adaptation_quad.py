@@ -35,9 +35,10 @@ from typing import Annotated
 
 import msgspec
 import numpy as np
+from msgspec import Meta
+
 from barlift.sims.frames import euler_to_quat, quat_mul, quat_to_matrix, wrap_pi, yaw_of_quaternion
 from barlift.sims.quad import QuadParams, allocation_matrix, rotor_constants
-from msgspec import Meta
 
 Vec3Pos = Annotated[list[Annotated[float, Meta(gt=0.0)]], Meta(min_length=3, max_length=3)]
 Vec3NonNeg = Annotated[list[Annotated[float, Meta(ge=0.0)]], Meta(min_length=3, max_length=3)]
@@ -125,7 +126,7 @@ class QuadAdaptation:
         """Unloaded hover rotor speed (rad/s)."""
         return math.sqrt(self.m * self.g / (4.0 * self.kt))
 
-    def update(self, dt: float, cmd, state: dict) -> tuple[dict, dict]:
+    def update(self, dt: float, cmd, state: dict, *, f_ext=None, wind=None) -> tuple[dict, dict]:
         """One cascade step.
 
         Inputs:
@@ -134,6 +135,9 @@ class QuadAdaptation:
         - ``state``: vehicle state dict (``position``, ``velocity`` world ENU; ``quaternion``
           [w, x, y, z] body FLU→world ENU; ``angular_velocity`` body FLU; ``yaw``); other keys
           are not used.
+        - ``f_ext``: optional (3,) world ENU force (N) expected at the attachment point (a known
+          static load): its opposite is added to the thrust vector (feed-forward).
+        - ``wind``: accepted for interface symmetry with the X-Cell stage; not used.
 
         Returns ``(actuators, attitude_target)``: ``{"rotor_speeds": [Ω_c,1..4] rad/s}`` and
         ``{"quaternion": [w, x, y, z] body→world, "yaw_rate": rad/s, "thrust": N along body +z}``.
@@ -164,6 +168,8 @@ class QuadAdaptation:
         Rz = _rz(psi)
         a_d = Rz @ (self.k_v * (Rz.T @ e)) + self.i_v
         F = m * (a_d + np.array([0.0, 0.0, g]))
+        if f_ext is not None:
+            F = F - np.asarray(f_ext, dtype=float)
         if self.c.drag_feedforward:
             vh = Rz.T @ v_c  # level-attitude body axes ≈ heading frame
             F = F + Rz @ (self.d_lin * vh + self.d_quad * np.abs(vh) * vh)

@@ -37,9 +37,10 @@ from typing import Annotated
 
 import msgspec
 import numpy as np
+from msgspec import Meta
+
 from barlift.sims import frames
 from barlift.sims.xcell import XCellParams, trim
-from msgspec import Meta
 
 
 class XCellCascadeParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
@@ -59,6 +60,11 @@ class XCellCascadeParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=Tru
     k_wi: Annotated[float, Meta(ge=0.0, description="vertical velocity integral -> collective, rad/m")] = 0.03
     k_ff_climb: Annotated[float, Meta(ge=0.0, description="climb-rate feed-forward, rad/(m/s) (0.35 deg)")] = 0.0061087
     ref_tau_v: Annotated[float, Meta(ge=0.0, description="time constant of the vertical reference model seen by the integrator, s (0 = raw command)")] = 0.3
+    # acceleration feed-forward: the filtered rate of change of the velocity command, turned
+    # into tilt (a/g) — removes the velocity loops' lag on smoothly varying commands (turns)
+    k_acc_ff: Annotated[float, Meta(ge=0.0, le=2.0, description="gain of the command-acceleration feed-forward (0 = off)")] = 0.0
+    acc_ff_tau: Annotated[float, Meta(gt=0.0, description="low-pass time constant of the command derivative, s")] = 0.3
+    acc_ff_max: Annotated[float, Meta(ge=0.0, description="bound of the feed-forward acceleration, m/s^2")] = 1.5
     col_int_max: Annotated[float, Meta(ge=0.0, description="authority of the collective integrator, rad")] = 0.1
     collective_min: Annotated[float, Meta(description="collective limit, rad")] = -0.1
     collective_max: Annotated[float, Meta(description="collective limit, rad")] = 0.3
@@ -161,6 +167,8 @@ class XCellAdaptation:
         self.i_psi = 0.0
         self.psi_ref: float | None = None
         self.ref: np.ndarray | None = None  # reference-model state (heading-frame u, v; w down)
+        self.vc_prev: np.ndarray | None = None  # previous command (NED) and its filtered rate
+        self.acc_ff = np.zeros(3)
 
     def feedforward(self, airspeed: float) -> dict:
         """Trim values (rad, N) interpolated at a forward airspeed (m/s), clamped to the table."""
@@ -231,6 +239,20 @@ class XCellAdaptation:
         ref[0] += ah * (vc[0] - ref[0])
         ref[1] += ah * (vc[1] - ref[1])
         ref[2] += av * (vc[2] - ref[2])
+        # --- command acceleration feed-forward (filtered derivative of the command, NED) ---------
+        if c.k_acc_ff > 0.0:
+            if self.vc_prev is None:
+                self.vc_prev = np.array(vc, dtype=float)
+            # clip the raw rate first: a command step contributes almost nothing, a smooth
+            # command (a turn at constant speed) its full acceleration
+            a_raw = np.clip((np.asarray(vc) - self.vc_prev) / dt, -c.acc_ff_max, c.acc_ff_max)
+            self.vc_prev = np.array(vc, dtype=float)
+            self.acc_ff += (1.0 - math.exp(-dt / c.acc_ff_tau)) * (a_raw - self.acc_ff)
+            a = self.acc_ff * c.k_acc_ff
+            a_fwd = cy * a[0] + sy * a[1]
+            a_right = -sy * a[0] + cy * a[1]
+            theta0 -= math.atan2(a_fwd, self.g)
+            phi0 += math.atan2(a_right, self.g)
         # --- velocity loops -> attitude targets -----------------------------------------------
         e_u = uc - u_h
         e_v = vcl - v_h

@@ -1,7 +1,9 @@
 """``autopilot`` node: the adaptation stage of UAV i on the bus (DESIGN §2, issue 4 items 4–5).
 
 Params: ``index`` (int, 1-based UAV index i; vehicle ``[uav.i]``), ``cmd_topic`` (default
-``uav/{i}/cmd_vel``).
+``uav/{i}/cmd_vel``), ``load_feedforward`` (default true: the payload's static load at t = 0,
+:func:`barlift.sims.payload_node.initial_load`, is fed forward as a known slung-load weight;
+the integrators take the rest).
 
 Inputs: ``cmd_topic`` (:class:`UavCmdVel`, world velocity command and yaw rate),
 ``uav/{i}/state`` (:class:`UavState`).
@@ -21,6 +23,7 @@ from __future__ import annotations
 import copy
 
 import numpy as np
+
 from barlift.bus.messages import UavActuators, UavAttitudeTarget, UavCmdVel, UavState
 from barlift.bus.node import Node
 from barlift.controller.adaptation import make_adaptation
@@ -49,7 +52,9 @@ class AutopilotNode(Node):
 
     def __init__(self, name, scenario, params=None):
         super().__init__(name, scenario, params)
-        self.index = i = node_index(name, scenario, self.params, {"index", "cmd_topic"})
+        self.index = i = node_index(name, scenario, self.params, {"index", "cmd_topic", "load_feedforward"})
+        #: feed the payload's static load at t = 0 forward (a known slung-load weight trimmed in)
+        self.load_ff = bool(self.params.get("load_feedforward", True))
         self.cfg = scenario.uav[str(i)]
         if self.cfg.model == "kinematic":
             raise ValueError(
@@ -87,11 +92,16 @@ class AutopilotNode(Node):
         return float(nd.period) if nd is not None and nd.period else self.default_period
 
     def initial(self):
+        from barlift.sims.payload_node import initial_load
+
         env = self.scenario.env
         self.adaptation = make_adaptation(self.cfg, env)
-        st0 = make_vehicle(self.cfg, env).state()
+        load = initial_load(self.scenario)
+        load = None if load is None else load[self.index - 1]
+        self.f_ff = load if self.load_ff else None
+        st0 = make_vehicle(self.cfg, env, f_ext=load).state()
         probe = copy.deepcopy(self.adaptation)
-        self._last = probe.update(self._period(), self._zero, st0)
+        self._last = probe.update(self._period(), self._zero, st0, f_ext=self.f_ff)
         return self._messages(*self._last)
 
     def step(self, t, dt, inputs):
@@ -101,5 +111,5 @@ class AutopilotNode(Node):
         if st is not None:
             c = inputs.get(self.cmd_topic)
             cmd = self._zero if c is None else np.array([*c.velocity, c.yaw_rate], dtype=float)
-            self._last = self.adaptation.update(dt, cmd, state_dict(st))
+            self._last = self.adaptation.update(dt, cmd, state_dict(st), f_ext=self.f_ff)
         return self._messages(*self._last)

@@ -30,6 +30,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
 from barlift.bus.messages import (
     ControllerErrors,
     ControllerStatus,

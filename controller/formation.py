@@ -54,6 +54,8 @@ from typing import Annotated, Literal
 
 import msgspec
 import numpy as np
+from msgspec import Meta
+
 from barlift.controller import nullspace as ns
 from barlift.controller import tasks as tk
 from barlift.controller.paths import BarTrajectory, BarTrajectoryParams, PlanarPath, PlanarPathParams
@@ -68,7 +70,6 @@ from barlift.controller.supervisor import (
     Supervisor,
     SupervisorInputs,
 )
-from msgspec import Meta
 
 Gain = Annotated[float, Meta(gt=0.0)]
 
@@ -93,6 +94,9 @@ class ControllerParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True)
     a_z: Annotated[float, Meta(gt=0.0, description="a_z, m^n")] = 4.0
     varsigma: Annotated[float, Meta(gt=0.0, lt=1.0, description="ς: V_i < ς counts as 0")] = 0.001
     # task 2: distance band (13), weight distribution, bar altitude
+    #: the band the d task acts on is [d_min + d_margin, d_max − d_margin]: with vehicles that
+    #: lag their commands (helicopters), a margin keeps the real d inside [d_min, d_max]
+    d_margin: Annotated[float, Meta(ge=0.0, description="inner margin of the d band the controller enforces, m")] = 0.0
     d_min: Annotated[float, Meta(gt=0.0, description="lower end of the UAV distance band, m")] = 3.0
     d_max: Annotated[float, Meta(gt=0.0, description="upper end of the UAV distance band, m")] = 5.0
     k_d: Annotated[list[Gain], Meta(min_length=2, max_length=2, description="(k_d,1 m/s, k_d,2 1/m)")] = (
@@ -149,6 +153,8 @@ class ControllerParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True)
     scripted: ScriptedParams = msgspec.field(default_factory=ScriptedParams)
 
     def __post_init__(self):
+        if not self.d_max - self.d_margin > self.d_min + self.d_margin:
+            raise ValueError(f"controller.d_margin ({self.d_margin}) leaves no band inside [d_min, d_max]")
         if not self.d_max > self.d_min:
             raise ValueError(f"controller.d_max ({self.d_max}) must be > controller.d_min ({self.d_min})")
         ts = [r[0] for r in self.rho_schedule]
@@ -495,7 +501,7 @@ class FormationController:
         p = self.p
         D, refs_uav, g2s, g2s_dot, psi_s, psi_s_dot = self._nav_refs(t)
         ref, ref_v = D[0], D[1]
-        d_t = ns.d_band_error(f.d, p.d_min, p.d_max)
+        d_t = ns.d_band_error(f.d, p.d_min + p.d_margin, p.d_max - p.d_margin)
         if f_fil is not None:
             g1_t = ns.weight_error(float(f_fil[0]), float(f_fil[1]), rho, p.k_gamma1[0], p.k_gamma1[1])
         else:
@@ -556,7 +562,7 @@ class FormationController:
         else:
             z_ref, z_ref_dot = z_m, z_m_dot
         theta, theta_dot = rp["theta"], rp["theta_dot"]
-        d_t = ns.d_band_error(f.d, p.d_min, p.d_max)
+        d_t = ns.d_band_error(f.d, p.d_min + p.d_margin, p.d_max - p.d_margin)
         e = np.array([xi_m[0] - xl[0], xi_m[1] - xl[1], z_ref - zl])
         if L.keep_order:  # bar end 1 ahead: the bar yaw (end 1 -> end 2) points backward
             g2_t = tk.wrap_2pi(theta + math.pi - bar_yaw)
@@ -594,7 +600,7 @@ class FormationController:
         xi_m, xi_m_dot = rp["xi_m"], rp["xi_m_dot"]
         theta, theta_dot = rp["theta"], rp["theta_dot"]
         gm_dot = float(rb.J_gamma_m @ meas.qm_dot) if meas.qm_dot is not None else 0.0
-        d_t = ns.d_band_error(f.d, p.d_min, p.d_max)
+        d_t = ns.d_band_error(f.d, p.d_min + p.d_margin, p.d_max - p.d_margin)
         e = np.array([xi_m[0] - mid[0], xi_m[1] - mid[1], self._hold["z"] - mid[2]])
         g_t = tk.wrap_2pi(rb.gamma_m - f.gamma2) if L.keep_order else tk.wrap_pi(rb.gamma_m - f.gamma2)
         psi_t = [tk.wrap_2pi(theta - q[3]), tk.wrap_2pi(theta - q[7])]

@@ -42,6 +42,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+
 from barlift.controller import tasks as tk
 from barlift.controller.formation import ControllerParams, FormationController, LandingParams, Measurement
 from barlift.controller.paths import BarTrajectory, PlanarPathParams

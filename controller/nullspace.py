@@ -35,6 +35,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
+
 from barlift.controller.tasks import wrap_2pi, wrap_pi
 
 #: relative singular-value cut-off of the pseudo-inverses

@@ -20,9 +20,10 @@ from __future__ import annotations
 from typing import Annotated, Literal
 
 import msgspec
+from msgspec import Meta
+
 from barlift.bus.messages import UavCmdVel
 from barlift.bus.node import Node
-from msgspec import Meta
 
 Vec3 = Annotated[list[float], Meta(min_length=3, max_length=3)]
 

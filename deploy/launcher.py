@@ -340,7 +340,7 @@ class Launcher:
 
         result: RunResult | None = None
         try:
-            for proc, names in self.procs.items():
+            for proc in self.procs:
                 if proc == LAUNCHER:
                     continue
                 log = Path(tmp.name) / f"{proc}.log"
@@ -442,7 +442,7 @@ class Launcher:
                 if done >= set(everyone) | {LAUNCHER}:
                     break
             session.put(key(run_id, "_ctl/exit"), b"")
-            for proc, c in children.items():
+            for c in children.values():
                 try:
                     c.wait(10.0)
                 except subprocess.TimeoutExpired:

@@ -30,6 +30,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
 from barlift.bus.messages import EnvWind, PayloadAttach, PayloadCables, PayloadState, UavState, UgvState
 from barlift.bus.node import Node
 from barlift.sims.frames import quat_to_matrix
@@ -202,3 +203,31 @@ class PayloadNode(Node):
             return {}
         n, h = m.inner_steps(self._dt)
         return {"inner_dt": h, "inner_steps": n, "steps": self._steps}
+
+
+def initial_load(scenario) -> np.ndarray | None:
+    """Forces (2, 3) (world ENU, N) the payload exerts on UAVs 1 and 2 at t = 0 — exactly what
+    the payload node publishes then — or None when the scenario has no payload node. Vehicles
+    start trimmed for it and autopilots take it as their static load feed-forward, so a run
+    starts from a steady loaded hover rather than from an unloaded trim that drops."""
+    if not getattr(scenario.payload, "enabled", True):
+        return None
+    if not any(nd.kind == "payload" and nd.enabled for nd in scenario.nodes.values()):
+        return None
+    if any(str(i) not in scenario.uav for i in (1, 2)):
+        return None
+    key = _load_key(scenario)
+    if key not in _LOAD_CACHE:
+        node = PayloadNode("payload", scenario, {})
+        msgs = node.initial()
+        _LOAD_CACHE[key] = np.array([msgs[f"payload/attach/{i}"].force for i in (1, 2)])
+    return _LOAD_CACHE[key].copy()
+
+
+_LOAD_CACHE: dict = {}
+
+
+def _load_key(scenario) -> bytes:
+    import msgspec
+
+    return msgspec.msgpack.encode((scenario.payload, scenario.env, {k: scenario.uav[k] for k in ("1", "2")}))

@@ -277,7 +277,7 @@ class Quad:
     model_name = "quad"
 
     def __init__(self, params: QuadParams, *, rho: float, g: float, position, velocity, yaw: float,
-                 attach_offset: float):
+                 attach_offset: float, f_ext=None):
         if not (rho > 0 and g > 0):
             raise ValueError(f"rho and g must be positive, got rho={rho}, g={g}")
         if attach_offset < 0:
@@ -309,17 +309,22 @@ class Quad:
         x[0:3] = _vec3(position, "position")
         x[3:6] = _vec3(velocity, "velocity")
         x[6:10] = [math.cos(0.5 * yaw), 0.0, 0.0, math.sin(0.5 * yaw)]
-        x[13:17] = self.hover_speed
+        # initial trim: hover, carrying the vertical part of a known static load f_ext (ENU, N)
+        fz = 0.0 if f_ext is None else float(np.asarray(f_ext, dtype=float)[2])
+        self.trim_speed = math.sqrt(max(p.mass * self.g - fz, 0.0) / (4.0 * self.kt))
+        if self.trim_speed >= p.rotor_speed_max:
+            raise ValueError(f"quad cannot hover with the initial load {f_ext}: rotor speed {self.trim_speed:.0f} rad/s")
+        x[13:17] = self.trim_speed
         self.x = x
-        self._cmd = np.full(4, self.hover_speed)
+        self._cmd = np.full(4, self.trim_speed)
         self._acc = np.zeros(3)
         self._zero3 = np.zeros(3)
         self._out = np.zeros(8)
         _outputs(self.x, self.attach_offset, self._out)
 
     def trim_actuators(self) -> dict:
-        """Hover trim inputs without load: ``{"rotor_speeds": [Ω_h] * 4}`` (rad/s)."""
-        return {"rotor_speeds": [self.hover_speed] * 4}
+        """Initial hover trim inputs (with the initial load, if any): ``{"rotor_speeds": [Ω] * 4}`` (rad/s)."""
+        return {"rotor_speeds": [self.trim_speed] * 4}
 
     def step(self, dt: float, actuators: dict, f_ext=None, wind=None) -> None:
         """Advance the state by ``dt`` (s).

@@ -19,6 +19,7 @@ Output: ``uav/{i}/state`` (:class:`UavState`, every optional field filled, ``mod
 from __future__ import annotations
 
 import numpy as np
+
 from barlift.bus.messages import EnvWind, PayloadAttach, UavActuators, UavCmdVel, UavState
 from barlift.bus.node import Node
 from barlift.sims.vehicles import make_vehicle
@@ -102,8 +103,16 @@ class UavNode(Node):
         self._trim: dict = {}
         self._zero3 = np.zeros(3)
 
+    def _load(self):
+        if self.kinematic:
+            return None
+        from barlift.sims.payload_node import initial_load
+
+        load = initial_load(self.scenario)
+        return None if load is None else load[self.index - 1]
+
     def _build(self):
-        return make_vehicle(self.cfg, self.scenario.env)
+        return make_vehicle(self.cfg, self.scenario.env, f_ext=self._load())
 
     def warmup(self) -> None:
         m = self._build()  # compiles (or loads) the numba step

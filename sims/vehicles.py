@@ -18,9 +18,10 @@ from __future__ import annotations
 from typing import Any
 
 
-def make_vehicle(uav_section: Any, env_section: Any):
+def make_vehicle(uav_section: Any, env_section: Any, f_ext=None):
     """Vehicle model for ``[uav.N]`` (a :class:`barlift.deploy.scenario.UavSection`), with air
-    density and gravity from ``[env]`` (``air_density``, ``gravity``)."""
+    density and gravity from ``[env]`` (``air_density``, ``gravity``), initialised at the hover
+    trim that carries ``f_ext`` ((3,) world ENU force at the attachment point, N; None = no load)."""
     model = uav_section.model
     kw = dict(
         rho=env_section.air_density,
@@ -33,11 +34,11 @@ def make_vehicle(uav_section: Any, env_section: Any):
     if model == "xcell":
         from barlift.sims.xcell import XCell
 
-        return XCell(uav_section.xcell, **kw)
+        return XCell(uav_section.xcell, f_ext=None if f_ext is None else list(map(float, f_ext)), **kw)
     if model == "quad":
         from barlift.sims.quad import Quad
 
-        return Quad(uav_section.quad, **kw)
+        return Quad(uav_section.quad, f_ext=f_ext, **kw)
     if model == "kinematic":
         from barlift.sims.kinematic import Kinematic
 

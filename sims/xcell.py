@@ -44,10 +44,11 @@ from typing import Annotated, Literal
 
 import msgspec
 import numpy as np
-from barlift.sims import frames
 from msgspec import Meta
 from numba import njit
 from scipy.optimize import fsolve
+
+from barlift.sims import frames
 
 # ----------------------------------------------------------------------------------------
 # parameters

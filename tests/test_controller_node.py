@@ -6,6 +6,7 @@ import math
 
 import msgspec
 import numpy as np
+
 from barlift.bus.messages import EnvObstacles, PayloadState, UavState, UgvState
 from barlift.controller.controller_node import ControllerNode
 from barlift.controller.harness import HangingBar, paper_initial_state, paper_obstacle_states

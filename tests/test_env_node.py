@@ -3,6 +3,7 @@
 import math
 
 import numpy as np
+
 from barlift.bus.messages import EnvObstacles, EnvWind
 from barlift.deploy.scenario import from_dict
 from barlift.sims.env_node import EnvNode

@@ -5,6 +5,9 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
 from barlift.sims.ground import (
     THETA_SETS,
     IdentifiedRobot,
@@ -18,8 +21,6 @@ from barlift.sims.ground import (
     robots_overlap,
     unicycle_to_point_velocity,
 )
-from hypothesis import given
-from hypothesis import strategies as st
 
 DT = 0.01
 

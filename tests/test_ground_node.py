@@ -4,6 +4,7 @@ import math
 
 import numpy as np
 import pytest
+
 from barlift.bus.messages import UgvCmdVel, UgvState
 from barlift.deploy.scenario import from_dict
 from barlift.sims.ugv_node import UgvsNode

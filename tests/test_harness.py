@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+
 from barlift.controller import tasks as tk
 from barlift.controller.formation import ControllerParams, LandingParams
 from barlift.controller.harness import HangingBar, HangingBarParams, run_harness, summary

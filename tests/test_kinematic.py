@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 import pytest
+
 from barlift.sims.frames import quat_to_matrix
 from barlift.sims.kinematic import Kinematic
 

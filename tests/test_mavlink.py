@@ -20,14 +20,15 @@ import numpy as np
 import pytest
 
 os.environ["MAVLINK20"] = "1"
+from pymavlink import mavutil  # noqa: E402
+from pymavlink.dialects.v20 import common as wire_dialect  # noqa: E402  (an independent decoder)
+
 from barlift.bridges import mavlink_common as mc  # noqa: E402
 from barlift.bridges.mavlink_fc import MavlinkAutopilotNode  # noqa: E402
 from barlift.bridges.mavlink_vehicle import MavlinkVehicleNode  # noqa: E402
 from barlift.bus.messages import UavAttitudeTarget, UavCmdVel, UavState  # noqa: E402
 from barlift.deploy.scenario import from_dict  # noqa: E402
 from barlift.sims.frames import euler_to_quat, quat_to_euler, wrap_pi  # noqa: E402
-from pymavlink import mavutil  # noqa: E402
-from pymavlink.dialects.v20 import common as wire_dialect  # noqa: E402  (an independent decoder)
 
 DT = 0.02
 TAU = 0.15  # s, velocity lag of the kinematic UAV

@@ -6,11 +6,12 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
 from barlift.controller import nullspace as ns
 from barlift.controller import tasks as tk
 from barlift.controller.formation import ControllerParams, FormationController, Measurement
-from hypothesis import given, settings
-from hypothesis import strategies as st
 
 GEOM = tk.Geometry()
 FIELD = tk.FieldParams()

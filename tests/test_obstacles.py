@@ -5,6 +5,7 @@ import math
 import msgspec
 import numpy as np
 import pytest
+
 from barlift.deploy.scenario import ScenarioError, from_dict
 from barlift.sims.obstacles import ObstacleParams, Obstacles, paper_obstacles
 

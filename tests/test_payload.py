@@ -7,8 +7,9 @@ import math
 
 import numpy as np
 import pytest
-from barlift.sims.payload import Payload, PayloadParams
 from scipy.optimize import brentq
+
+from barlift.sims.payload import Payload, PayloadParams
 
 RHO, G = 1.151, 9.7917
 D, LB, LC = 4.0, 2.0, 4.0

@@ -8,6 +8,7 @@ from pathlib import Path
 import msgspec
 import numpy as np
 import pytest
+
 from barlift.bus.messages import EnvWind, PayloadAttach, PayloadCables, PayloadState, UavState, UgvState
 from barlift.deploy.scenario import from_dict, load
 from barlift.sims.frames import euler_to_quat, quat_to_matrix

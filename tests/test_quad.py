@@ -9,6 +9,7 @@ import math
 import msgspec
 import numpy as np
 import pytest
+
 from barlift.controller.adaptation_quad import QuadAdaptation, QuadCascadeParams
 from barlift.sims.frames import quat_to_matrix
 from barlift.sims.quad import ROTOR_DIR, ROTOR_SPIN, Quad, QuadParams, rotor_constants

@@ -32,10 +32,11 @@ import struct
 import msgspec
 import numpy as np
 import pytest
-from barlift.bridges import report
-from barlift.bus import messages as M
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, Writer
+
+from barlift.bridges import report
+from barlift.bus import messages as M
 
 DT = 0.02
 T_END = 95.0

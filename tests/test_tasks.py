@@ -5,9 +5,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from barlift.controller import tasks as tk
 from hypothesis import given, settings
 from hypothesis import strategies as st
+
+from barlift.controller import tasks as tk
 
 GEOM = tk.Geometry(bar_length=2.0, cable_length=4.0, attach_offset=0.25, lam=0.5)
 H = 1e-6  # central-difference step: truncation ~H² f''' and rounding ~eps f / H, both < 1e-9

@@ -6,6 +6,9 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
 from barlift.controller.formation import ControllerParams, LandingParams
 from barlift.controller.paths import (
     BarTrajectory,
@@ -16,8 +19,6 @@ from barlift.controller.paths import (
     PlanarPathParams,
 )
 from barlift.deploy.scenario import ScenarioError, from_dict
-from hypothesis import given, settings
-from hypothesis import strategies as st
 
 T = 90.0
 

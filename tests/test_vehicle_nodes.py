@@ -14,6 +14,7 @@ from types import SimpleNamespace
 import msgspec
 import numpy as np
 import pytest
+
 from barlift.bus.messages import EnvWind, PayloadAttach, UavActuators, UavAttitudeTarget, UavCmdVel, UavState
 from barlift.bus.node import Node
 from barlift.controller.autopilot_node import AutopilotNode

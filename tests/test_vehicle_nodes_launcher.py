@@ -8,6 +8,7 @@ import math
 
 import numpy as np
 import pytest
+
 from barlift.bridges.mcapio import read_json
 
 from .conftest import run

@@ -10,6 +10,7 @@ import math
 import jsonschema
 import numpy as np
 import pytest
+
 from barlift.bridges import viz
 from barlift.bus import messages as M
 from barlift.sims.frames import euler_to_quat, quat_to_matrix

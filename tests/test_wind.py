@@ -5,6 +5,8 @@ import math
 import msgspec
 import numpy as np
 import pytest
+from scipy.optimize import minimize_scalar
+
 from barlift.sims.wind import (
     DrydenTurbulence,
     GustParams,
@@ -17,7 +19,6 @@ from barlift.sims.wind import (
     dryden_state_space,
     stationary_covariance,
 )
-from scipy.optimize import minimize_scalar
 
 
 def test_default_is_the_paper_wind():

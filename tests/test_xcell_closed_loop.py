@@ -9,6 +9,7 @@ import math
 
 import numpy as np
 import pytest
+
 from barlift.controller.adaptation_xcell import XCellAdaptation, XCellCascadeParams
 from barlift.sims import frames
 from barlift.sims.xcell import XCell, XCellParams

@@ -9,6 +9,7 @@ import math
 import msgspec
 import numpy as np
 import pytest
+
 from barlift.sims import frames
 from barlift.sims.xcell import (
     LIN_STATES,
