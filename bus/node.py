@@ -76,6 +76,12 @@ class Node:
         #: set by the engine: ``"lockstep"`` or ``"realtime"``
         self.mode = "lockstep"
 
+    @classmethod
+    def applies(cls, scenario: Any, params: dict) -> bool:
+        """Does this node take part in a run of ``scenario``? (e.g. an autopilot does not when
+        its UAV is kinematic). Nodes that return False are left out of the run."""
+        return True
+
     # -- called by the engine -------------------------------------------------------------
     def warmup(self) -> None:
         """Compile or pre-compute anything expensive (numba). Called once before t = 0."""

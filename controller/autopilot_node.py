@@ -12,7 +12,7 @@ Outputs: ``uav/{i}/actuators`` (:class:`UavActuators`), ``uav/{i}/attitude_targe
 
 No command yet: zero velocity command (the velocity integrators hold the position). No state
 yet (realtime start): the previous outputs (trim at t = 0). ``[uav.i] model = "kinematic"``
-needs no autopilot and is refused.
+needs no autopilot: the node is then left out of the run (:meth:`AutopilotNode.applies`).
 
 The t = 0 outputs are one cascade step evaluated on a throw-away copy of the stage at the
 vehicle's initial state (its trim), so the stage's own integrators start untouched.
@@ -49,6 +49,12 @@ class AutopilotNode(Node):
 
     kind = "autopilot"
     default_period = 0.005
+
+    @classmethod
+    def applies(cls, scenario, params) -> bool:
+        """Left out of the run when its UAV is kinematic (it integrates its command itself)."""
+        u = scenario.uav.get(str(params.get("index")))
+        return u is None or u.model != "kinematic"
 
     def __init__(self, name, scenario, params=None):
         super().__init__(name, scenario, params)

@@ -44,6 +44,8 @@ def build_nodes(sc: Scenario, names: list[str] | None = None) -> tuple[dict[str,
             cls = load_class(path)
         except KeyError as e:
             raise ScenarioError(f"invalid value for 'nodes.{name}.kind': {e.args[0]}") from None
+        if not cls.applies(sc, params):
+            continue
         try:
             node = cls(name, sc, params)
         except (KeyError, ValueError, TypeError) as e:

@@ -77,7 +77,11 @@ def cmd_report(args) -> int:
 def cmd_replay(args) -> int:
     from barlift.bridges import replay
 
-    return replay.main([args.recording, "--speed", str(args.speed)] + (["--connect", args.connect] if args.connect else []))
+    argv = [args.recording, "--speed", str(args.speed)]
+    for opt in ("connect", "listen", "run_id"):
+        if getattr(args, opt):
+            argv += [f"--{opt.replace('_', '-')}", getattr(args, opt)]
+    return replay.main(argv)
 
 
 def cmd_node(args) -> int:
@@ -134,7 +138,9 @@ def main(argv: list[str] | None = None) -> int:
     p = sub.add_parser("replay", help="republish a recording on the bus")
     p.add_argument("recording")
     p.add_argument("--speed", type=float, default=1.0)
-    p.add_argument("--connect", help="Zenoh endpoint to connect to (default: listen on loopback)")
+    p.add_argument("--connect", help="Zenoh endpoint to connect to")
+    p.add_argument("--listen", help="Zenoh listen endpoint (default tcp/127.0.0.1:7447)")
+    p.add_argument("--run-id", help="publish under this run id (default: the recording's)")
     p.set_defaults(func=cmd_replay)
 
     p = sub.add_parser("node", help="run one node of a scenario (multi-host)")

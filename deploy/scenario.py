@@ -290,16 +290,50 @@ def from_dict(raw: dict) -> Scenario:
 
 def load(spec: str | None = None, overrides: list[str] | None = None, text: str | None = None) -> tuple[Scenario, str]:
     """Load, override and validate a scenario. Returns (scenario, resolved TOML text)."""
+    base_dir = None
     if text is None:
         path = resolve_path(spec)
         text = path.read_text()
+        base_dir = path.parent
+    raw = _read_with_base(text, base_dir, depth=0)
+    raw = apply_overrides(raw, overrides or [])
+    sc = from_dict(raw)
+    return sc, to_toml(sc)
+
+
+def merge(base: dict, top: dict) -> dict:
+    """Deep merge of scenario tables: ``top`` wins; arrays (e.g. ``env.obstacles``) are replaced."""
+    out = copy.deepcopy(base)
+    for k, v in top.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = merge(out[k], v)
+        else:
+            out[k] = copy.deepcopy(v)
+    return out
+
+
+def _read_with_base(text: str, base_dir: Path | None, depth: int) -> dict:
+    """Parse TOML; a top-level ``base = "NAME"`` (bundled name, or a path relative to the file)
+    is loaded first and this file's tables are merged on top of it."""
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise ScenarioError(f"scenario is not valid TOML: {e}") from None
-    raw = apply_overrides(raw, overrides or [])
-    sc = from_dict(raw)
-    return sc, to_toml(sc)
+    base = raw.pop("base", None)
+    if base is None:
+        return raw
+    if not isinstance(base, str) or not base:
+        raise ScenarioError("invalid value for 'base': expected the name or path of another scenario")
+    if depth > 8:
+        raise ScenarioError("invalid value for 'base': scenarios extend each other in a loop")
+    cand = (base_dir / base) if base_dir is not None else Path(base)
+    path = cand if cand.is_file() else (cand.with_suffix(".toml") if cand.with_suffix(".toml").is_file() else None)
+    if path is None:
+        try:
+            path = resolve_path(base)
+        except ScenarioError as e:
+            raise ScenarioError(f"invalid value for 'base': {e}") from None
+    return merge(_read_with_base(path.read_text(), path.parent, depth + 1), raw)
 
 
 def to_toml(sc: Scenario) -> str:

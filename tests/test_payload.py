@@ -114,6 +114,22 @@ def test_alpha_sign_and_initial_swing(hang):
     assert o.bar_yaw == pytest.approx(math.pi / 2) and abs(o.bar_pitch) < 1e-9
 
 
+def pendulum_period(hang: Payload, a0: float) -> tuple[float, float]:
+    """(period s, hang depth m) of the lateral swing derived in
+    :func:`test_lateral_pendulum_period` for the static hang ``hang`` and amplitude ``a0``."""
+    prm = PayloadParams()
+    n, m, me = prm.cable_masses, prm.cable_mass, prm.bar_mass / 2
+    s = np.arange(1, n + 1) / (n + 1)
+    assert s.sum() == pytest.approx(19.5) and (s**2).sum() == pytest.approx(12.8375)
+    # stretch from the static link tensions (bar tension H, weights below each link)
+    H = -hang.bar_compression()
+    V = np.array([(me + (n - j) * m) * G for j in range(n + 1)])
+    delta = np.hypot(H, V).sum() / prm.spring_rate
+    h = math.sqrt((prm.cable_length + delta) ** 2 - ((D - LB) / 2) ** 2)
+    T = 2 * math.pi * math.sqrt(h / G) * math.sqrt((me + m * (s**2).sum()) / (me + m * s.sum())) * (1 + a0**2 / 16)
+    return T, h
+
+
 def test_lateral_pendulum_period(hang):
     """Period of the lateral swing α (small amplitude, Table 1 damping on) against the derived
     value, within 2 % (the spec's tolerance).
@@ -139,17 +155,8 @@ def test_lateral_pendulum_period(hang):
     T by < 1e-6. Result: T ≈ 3.947 s (the naive 2π√(h0/g) with the unstretched h0 = 3.873 m
     gives 3.952 s).
     """
-    prm = PayloadParams()
-    n, m, me = prm.cable_masses, prm.cable_mass, prm.bar_mass / 2
-    s = np.arange(1, n + 1) / (n + 1)
-    assert s.sum() == pytest.approx(19.5) and (s**2).sum() == pytest.approx(12.8375)
-    # stretch from the static link tensions (bar tension H, weights below each link)
-    H = -hang.bar_compression()
-    V = np.array([(me + (n - j) * m) * G for j in range(n + 1)])
-    delta = np.hypot(H, V).sum() / prm.spring_rate
-    h = math.sqrt((prm.cable_length + delta) ** 2 - ((D - LB) / 2) ** 2)
     a0 = 0.05
-    T_derived = 2 * math.pi * math.sqrt(h / G) * math.sqrt((me + m * (s**2).sum()) / (me + m * s.sum())) * (1 + a0**2 / 16)
+    T_derived, h = pendulum_period(hang, a0)
 
     p = make()
     p.reset(ATT, shape="static", alpha=a0)
