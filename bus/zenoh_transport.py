@@ -4,7 +4,10 @@ Keys: data ``barlift/<run>/<topic>``; control ``barlift/<run>/_ctl/<what>``; liv
 ``barlift/<run>/_alive/<node>``. Each sample carries its stamp (base ticks, 8 bytes) as the
 Zenoh attachment, so a receiver drops samples no local node needs without decoding them.
 Samples published by this process reach its own nodes in memory (subscribers accept remote
-samples only), so a topic costs one Zenoh hop per consuming process and nothing locally.
+samples only), so a topic costs one Zenoh hop per consuming process and nothing locally. A
+periodic sample goes on its data key only if a node of another process uses its stamp, and on
+``_rec/<topic>`` only if the recorder (in the launcher's process) records it: the recorder never
+receives the 1 kHz samples it decimates away, and no process is flooded with stamps it drops.
 
 Start barrier (:class:`Barrier`): every process repeats ``_ctl/hello/<proc>`` with the list of
 processes it has heard from. Hearing A's hello proves A's session knows this session's
@@ -22,7 +25,7 @@ import msgspec
 import zenoh
 
 from . import codec
-from .engine import Transport
+from .engine import Transport, needed
 from .session import key
 
 _JSON = msgspec.json
@@ -31,14 +34,20 @@ _JSON = msgspec.json
 class ZenohTransport(Transport):
     """Publishes every output on Zenoh; delivers remote samples to the engine."""
 
-    def __init__(self, session: zenoh.Session, run_id: str, *, shm: bool = False, remote_needed=None):
+    def __init__(self, session: zenoh.Session, run_id: str, *, shm: bool = False, remote_needed=None,
+                 recorder_remote: bool = True):
         self.session = session
         self.run_id = run_id
         self.pubs: dict[str, zenoh.Publisher] = {}
+        self.rec_pubs: dict[str, zenoh.Publisher] = {}
         self.subs = []
         self.shm_provider = None
         #: callable(topic) -> bool: does any other process need this topic (None: always)
         self.remote_needed = remote_needed
+        #: the recorder runs in another process (the launcher's): recorded samples also go to
+        #: ``_rec/<topic>`` so that the recorder receives only what it records
+        self.recorder_remote = recorder_remote
+        self._local: set[str] = set()
         if shm:
             import zenoh.shm as zshm
 
@@ -54,6 +63,7 @@ class ZenohTransport(Transport):
                     key(self.run_id, tp), self._callback(tp), allowed_origin=zenoh.Locality.REMOTE
                 )
             )
+        self._local = {r.node.name for r in engine.runners}
         outs = set()
         for r in engine.runners:
             outs |= set(r.spec.outputs) | set(r.spec.sporadic) | {f"node/{r.node.name}/status"}
@@ -83,13 +93,16 @@ class ZenohTransport(Transport):
 
         return cb
 
-    def publish(self, topic, stamp, msg, periodic):
-        data = codec.encode(msg)
-        self.engine.deliver(topic, stamp, data)
-        if self.remote_needed is not None and not self.remote_needed(topic):
-            return
-        pub = self.pubs.get(topic) or self.declare_publisher(topic)
-        att = codec.pack_stamp(stamp)
+    def _remote_consumer_needs(self, topic: str, stamp: int) -> bool:
+        """Does a node of another process use this sample (lockstep needed-stamp rule)?"""
+        plan = self.engine.plan
+        prod = plan.producers.get(topic)
+        if prod is None:
+            return True
+        pp = prod[1]
+        return any(n not in self._local and needed(stamp, pp, pc) for n, pc in plan.consumers.get(topic, ()))
+
+    def _put(self, pub, data: bytes, att: bytes) -> None:
         if self.shm_provider is not None:
             buf = self.shm_provider.alloc(len(data), policy=self._policy)
             buf[0 : len(data)] = data
@@ -97,13 +110,35 @@ class ZenohTransport(Transport):
         else:
             pub.put(data, attachment=att)
 
+    def publish(self, topic, stamp, msg, periodic):
+        data = codec.encode(msg)
+        self.engine.deliver(topic, stamp, data)
+        if self.remote_needed is not None and not self.remote_needed(topic):
+            return
+        att = codec.pack_stamp(stamp)
+        realtime = self.engine.mode == "realtime"
+        if not periodic or realtime or self._remote_consumer_needs(topic, stamp):
+            pub = self.pubs.get(topic) or self.declare_publisher(topic)
+            self._put(pub, data, att)
+        if periodic and self.recorder_remote:
+            plan = self.engine.plan
+            rp = plan.record.get(topic)
+            if rp is not None and needed(stamp, plan.producers[topic][1], rp):
+                pub = self.rec_pubs.get(topic)
+                if pub is None:
+                    pub = self.rec_pubs[topic] = self.session.declare_publisher(
+                        key(self.run_id, f"_rec/{topic}"), encoding=zenoh.Encoding.APPLICATION_OCTET_STREAM,
+                        congestion_control=zenoh.CongestionControl.BLOCK, priority=zenoh.Priority.DATA_HIGH,
+                    )
+                self._put(pub, data, att)
+
     def close(self) -> None:
         for s in self.subs:
             try:
                 s.undeclare()
             except Exception:  # noqa: BLE001
                 pass
-        for p in self.pubs.values():
+        for p in list(self.pubs.values()) + list(self.rec_pubs.values()):
             try:
                 p.undeclare()
             except Exception:  # noqa: BLE001

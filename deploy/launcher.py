@@ -227,6 +227,7 @@ class Launcher:
         session = zenoh.open(cfg)
         run_id = self.run_id
         tmp = tempfile.TemporaryDirectory(prefix="barlift-")
+        keep_logs = os.environ.get("BARLIFT_LOG_DIR")  # keep the workers' output there
         children = self.children
         self.endpoint = endpoint
         logs: dict[str, Path] = {}
@@ -243,9 +244,13 @@ class Launcher:
         rec = self.recorder
         prefix = f"barlift/{run_id}/"
 
+        rec_prefix = f"{prefix}_rec/"
+
         def on_data(sample: zenoh.Sample) -> None:
             topic = str(sample.key_expr)[len(prefix):]
-            if topic.startswith("_"):
+            if topic.startswith("_rec/"):
+                topic = topic[len("_rec/"):]
+            elif topic.startswith("_"):
                 return
             try:
                 data = sample.payload.to_bytes()
@@ -282,8 +287,13 @@ class Launcher:
                 alive_now.add(who)
 
         alive_now: set[str] = set()
+        # the recorder's samples come on _rec/** (periodic topics, decimated at the source);
+        # sporadic topics (events, node status, ...) on their own keys
+        sporadic = {"run/events", "node/*/status"} | {tp for sp in self.plan.nodes.values() for tp in sp.sporadic}
         subs = [
-            session.declare_subscriber(f"{prefix}**", on_data, allowed_origin=zenoh.Locality.REMOTE),
+            session.declare_subscriber(f"{rec_prefix}**", on_data, allowed_origin=zenoh.Locality.REMOTE),
+            *[session.declare_subscriber(key(run_id, tp), on_data, allowed_origin=zenoh.Locality.REMOTE)
+              for tp in sorted(sporadic)],
             session.declare_subscriber(key(run_id, "_ctl/done/*"), on_done),
             session.liveliness().declare_subscriber(key(run_id, "_alive/*"), on_alive, history=True),
         ]
@@ -293,7 +303,7 @@ class Launcher:
             for n in local_nodes:
                 n.warmup()
             sink = rec.put if rec else None
-            transport = ZenohTransport(session, run_id, shm=self.sc.deploy.shm)
+            transport = ZenohTransport(session, run_id, shm=self.sc.deploy.shm, recorder_remote=False)
             engine = ProcessEngine(local_nodes, self.plan, transport, mode=self.mode, rt_factor=self.rt_factor,
                                    stop_after_settled=self.sc.run.stop_after_settled)
             if sink:
@@ -343,7 +353,8 @@ class Launcher:
             for proc in self.procs:
                 if proc == LAUNCHER:
                     continue
-                log = Path(tmp.name) / f"{proc}.log"
+                log = Path(keep_logs or tmp.name) / f"{proc}.log"
+                log.parent.mkdir(parents=True, exist_ok=True)
                 logs[proc] = log
                 env = dict(os.environ)
                 children[proc] = subprocess.Popen(

@@ -79,6 +79,12 @@ def run_worker(plan_doc: dict, proc: str) -> int:
     ctl = session.declare_subscriber(key(run_id, "_ctl/*"), on_ctl)
     tokens = [session.liveliness().declare_token(key(run_id, f"_alive/{n}")) for n in names]
 
+    node_proc = {n: p for p, ns in plan_doc["processes"].items() for n in ns}
+    finished: set[str] = set()  # processes that reported done: their tokens go away normally
+
+    def on_done(sample: zenoh.Sample) -> None:
+        finished.add(str(sample.key_expr).rsplit("/", 1)[-1])
+
     def on_alive(sample: zenoh.Sample) -> None:
         if sample.kind == zenoh.SampleKind.DELETE:
             who = str(sample.key_expr).rsplit("/", 1)[-1]
@@ -86,8 +92,11 @@ def run_worker(plan_doc: dict, proc: str) -> int:
                 engine.abort("launcher lost")
                 exit_ev.set()
                 start.set()
-            elif who not in names:
+            elif who not in names and node_proc.get(who) not in finished and mode == "realtime":
+                # realtime: the controller's failsafe reacts; lockstep: the launcher stops the run
                 engine.node_lost(who)
+
+    done_sub = session.declare_subscriber(key(run_id, "_ctl/done/*"), on_done)
 
     alive = session.liveliness().declare_subscriber(key(run_id, "_alive/*"), on_alive)
 
@@ -115,7 +124,10 @@ def run_worker(plan_doc: dict, proc: str) -> int:
             engine._run_lockstep(None)
         engine.publish_status()
         done_pub.put(json.dumps({"end": engine.plan.end}).encode())
-        exit_ev.wait(10.0)
+        # stay up (session open, token declared) until the launcher says exit or is lost:
+        # our last samples must reach the recorder, and our token's loss would look like a crash
+        while not exit_ev.wait(0.5):
+            pass
     except Abort as e:
         print(f"barlift worker {proc}: aborted: {e}", file=sys.stderr)
         rc = 3
@@ -130,7 +142,7 @@ def run_worker(plan_doc: dict, proc: str) -> int:
                 tok.undeclare()
             except Exception:  # noqa: BLE001
                 pass
-        for obj in (alive, ctl):
+        for obj in (alive, ctl, done_sub):
             try:
                 obj.undeclare()
             except Exception:  # noqa: BLE001
