@@ -152,3 +152,15 @@ def test_realtime_mode_reports_input_ages_and_deadline_misses(tmp_path):
     stp = rec["node/plant/status"][-1]
     assert "toy/force" in stp["input_age"]
     assert rec["run/meta"][0]["mode"] == "realtime"
+
+
+def test_shared_memory_run_leaves_no_segment_or_process_behind(tmp_path):
+    import glob
+
+    before = set(glob.glob("/dev/shm/*zenoh*"))
+    launcher, path = _launcher(tmp_path, ["deploy.shm=true", "run.duration=2.0"])
+    res = launcher.run()
+    assert res.ok, res.reason
+    assert set(glob.glob("/dev/shm/*zenoh*")) <= before
+    assert all(c.poll() is not None for c in launcher.children.values())
+    assert len(read_json(path)["toy/state"]) == 1001  # every 2 ms sample of 2 s
