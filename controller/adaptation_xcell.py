@@ -28,12 +28,21 @@ loops are 2-DOF PI: the proportional term acts on (command − measured), the in
 command step winds up no integral. Measured (tests/test_xcell_closed_loop.py, model at 1 ms,
 controller at 5 ms): 2 m/s north step 90 % in 1.83 s, 2 % overshoot; east 1.66 s, 11 %;
 1 m/s climb 0.91 s, 9 %; with a 25 N load 1.58 s/−1 %, 1.45 s/7 %, 1.04 s/9 %.
+
+Options for a slung load carried through turns and set down (defaults = the behaviour above;
+``scenarios/paper.toml`` turns all three on, tests/test_xcell_closed_loop.py measures them):
+``ref_frame = "heading"`` filters the integrators' reference in the heading frame (no steady
+lag ref_tau_h·ω·v on a command turning with the vehicle); ``load_hint = "heading"`` turns the
+horizontal part of the force hint with the vehicle (a world-fixed hint is a disturbance rotating
+at the yaw rate, followed with an error (H/T)/|k_u + k_ui/(jω)|); ``load_observer_tau`` > 0 adds
+a vertical external-force observer from the measured acceleration, which takes a load change
+(the bar set down on stiff cables) that the collective integrator alone absorbs only slowly.
 """
 
 from __future__ import annotations
 
 import math
-from typing import Annotated
+from typing import Annotated, Literal
 
 import msgspec
 import numpy as np
@@ -55,6 +64,26 @@ class XCellCascadeParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=Tru
     tilt_max: Annotated[float, Meta(gt=0.0, le=1.0, description="roll/pitch target limit, rad")] = 0.4363
     tilt_int_max: Annotated[float, Meta(ge=0.0, description="authority of each velocity integrator, rad")] = 0.2
     ref_tau_h: Annotated[float, Meta(ge=0.0, description="time constant of the horizontal reference model seen by the integrators, s (0 = raw command)")] = 0.8
+    #: frame in which the horizontal reference model filters the command. "world": the NED
+    #: command is filtered, so a command that turns with the vehicle (a coordinated turn at
+    #: rate ω, speed v) is followed with a steady lag of ≈ ref_tau_h·ω·v toward the turn's
+    #: centre — the integrators converge on the lagging reference. "heading": the command is
+    #: filtered in the heading frame the loops act in (the reference turns with the measured
+    #: yaw), so a command constant in that frame has no steady lag; steps are filtered as before.
+    ref_frame: Annotated[
+        Literal["world", "heading"],
+        Meta(description="frame of the horizontal reference model: 'world' (NED) or 'heading' (turns with the yaw)"),
+    ] = "world"
+    #: how the horizontal part of the force hint ``f_ext`` is held. "world": as given (world
+    #: ENU). "heading": it turns with the vehicle — rotated by the heading change since the
+    #: first update — for a load whose pull is fixed relative to the heading (a slung load
+    #: carried in a formation whose line the vehicle heads along): a world-fixed hint then
+    #: becomes, in the loops' frame, a disturbance rotating at the yaw rate that the integrators
+    #: follow only with a lag (≈ hint tilt·ω/k_ui). "vertical": only the vertical component.
+    load_hint: Annotated[
+        Literal["world", "heading", "vertical"],
+        Meta(description="horizontal part of the f_ext hint: 'world' (as given), 'heading' (turns with the yaw) or 'vertical' (dropped)"),
+    ] = "world"
     # vertical channel -> collective
     k_w: Annotated[float, Meta(ge=0.0, description="vertical velocity -> collective, rad/(m/s)")] = 0.012
     k_wi: Annotated[float, Meta(ge=0.0, description="vertical velocity integral -> collective, rad/m")] = 0.03
@@ -66,6 +95,16 @@ class XCellCascadeParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=Tru
     acc_ff_tau: Annotated[float, Meta(gt=0.0, description="low-pass time constant of the command derivative, s")] = 0.3
     acc_ff_max: Annotated[float, Meta(ge=0.0, description="bound of the feed-forward acceleration, m/s^2")] = 1.5
     col_int_max: Annotated[float, Meta(ge=0.0, description="authority of the collective integrator, rad")] = 0.1
+    #: vertical load observer: the external vertical force is estimated from the measured
+    #: (kinematic) acceleration, m·a_z − (T̂·cos φ cos θ − m g), T̂ the thrust estimate of the
+    #: previous collective, low-pass filtered with this time constant, and replaces the vertical
+    #: part of the force hint (it starts at the hint). Without it a load change — a slung load
+    #: set down — is absorbed only by the collective integrator: against a cable of stiffness
+    #: k_c the vehicle then descends at ≈ v_c·I/(I + k_c), I = k_wi·∂T/∂col ≈ 33 N/m, i.e. it
+    #: hardly moves while the cable unloads. The horizontal part of the hint is left as
+    #: ``load_hint`` makes it. Needs ``state["acceleration"]`` (world ENU, kinematic). 0 = off.
+    load_observer_tau: Annotated[float, Meta(ge=0.0, description="time constant of the vertical external-force observer, s (0 = off)")] = 0.0
+    load_observer_max: Annotated[float, Meta(gt=0.0, description="bound of the observed vertical external force, N")] = 80.0
     collective_min: Annotated[float, Meta(description="collective limit, rad")] = -0.1
     collective_max: Annotated[float, Meta(description="collective limit, rad")] = 0.3
     # attitude loops -> cyclic
@@ -166,9 +205,13 @@ class XCellAdaptation:
         self.i_phi = self.i_theta = 0.0
         self.i_psi = 0.0
         self.psi_ref: float | None = None
-        self.ref: np.ndarray | None = None  # reference-model state (heading-frame u, v; w down)
+        #: reference-model state: NED (ref_frame "world") or heading-frame u, v and w down ("heading")
+        self.ref: np.ndarray | None = None
+        self.psi_hint: float | None = None  # heading at the first update (load_hint "heading")
         self.vc_prev: np.ndarray | None = None  # previous command (NED) and its filtered rate
         self.acc_ff = np.zeros(3)
+        self.f_obs: float | None = None  # observed vertical external force, ENU (up +), N
+        self.thrust_prev: float | None = None  # thrust estimate of the previous collective, N
 
     def feedforward(self, airspeed: float) -> dict:
         """Trim values (rad, N) interpolated at a forward airspeed (m/s), clamped to the table."""
@@ -223,21 +266,47 @@ class XCellAdaptation:
         phi0, theta0 = ff["roll"], ff["pitch"]
         dtdc = ff["dT_dcol"]
         mg = self.mass * self.g
+        observe = c.load_observer_tau > 0.0
+        if observe:
+            acc = state.get("acceleration")
+            if self.f_obs is None:
+                self.f_obs = 0.0 if f_ext is None else float(f_ext[2])
+            elif self.thrust_prev is not None and acc is not None:
+                resid = self.mass * float(acc[2]) - self.thrust_prev * math.cos(phi) * math.cos(theta) + mg
+                self.f_obs += (1.0 - math.exp(-dt / c.load_observer_tau)) * (resid - self.f_obs)
+                self.f_obs = _clamp(self.f_obs, -c.load_observer_max, c.load_observer_max)
+            if f_ext is None:
+                f_ext = np.zeros(3)
         if f_ext is not None:
-            fn = frames.world_vec(f_ext)
+            fn = np.array(frames.world_vec(f_ext), dtype=float)
+            if observe:
+                fn[2] = -self.f_obs  # NED: down +
+            if c.load_hint == "vertical":
+                fn[0] = fn[1] = 0.0
+            elif c.load_hint == "heading":  # horizontal part turns with the vehicle
+                if self.psi_hint is None:
+                    self.psi_hint = psi
+                dpsi = psi - self.psi_hint
+                ch, sh = math.cos(dpsi), math.sin(dpsi)
+                fn[0], fn[1] = ch * fn[0] - sh * fn[1], sh * fn[0] + ch * fn[1]
             f_fwd = cy * fn[0] + sy * fn[1]
             f_right = -sy * fn[0] + cy * fn[1]
             theta0 += math.atan2(f_fwd, mg + fn[2])
             phi0 -= math.atan2(f_right, mg + fn[2])
             col0 += fn[2] / dtdc
         # --- reference model seen by the integrators (2-DOF PI: no integrator wind-up on steps)
+        heading_ref = c.ref_frame == "heading"
         if self.ref is None:
-            self.ref = np.array(v_ned, dtype=float)
+            self.ref = np.array([u_h, v_h, w_d] if heading_ref else v_ned, dtype=float)
         ref = self.ref
         ah = 1.0 - math.exp(-dt / c.ref_tau_h) if c.ref_tau_h > 0.0 else 1.0
         av = 1.0 - math.exp(-dt / c.ref_tau_v) if c.ref_tau_v > 0.0 else 1.0
-        ref[0] += ah * (vc[0] - ref[0])
-        ref[1] += ah * (vc[1] - ref[1])
+        if heading_ref:
+            ref[0] += ah * (uc - ref[0])
+            ref[1] += ah * (vcl - ref[1])
+        else:
+            ref[0] += ah * (vc[0] - ref[0])
+            ref[1] += ah * (vc[1] - ref[1])
         ref[2] += av * (vc[2] - ref[2])
         # --- command acceleration feed-forward (filtered derivative of the command, NED) ---------
         if c.k_acc_ff > 0.0:
@@ -256,8 +325,12 @@ class XCellAdaptation:
         # --- velocity loops -> attitude targets -----------------------------------------------
         e_u = uc - u_h
         e_v = vcl - v_h
-        ei_u = cy * ref[0] + sy * ref[1] - u_h
-        ei_v = -sy * ref[0] + cy * ref[1] - v_h
+        if heading_ref:
+            ei_u = ref[0] - u_h
+            ei_v = ref[1] - v_h
+        else:
+            ei_u = cy * ref[0] + sy * ref[1] - u_h
+            ei_v = -sy * ref[0] + cy * ref[1] - v_h
         tm = c.tilt_max
         th_raw = theta0 - c.k_u * e_u - c.k_ui * self.i_u
         th_cmd = _clamp(th_raw, -tm, tm)
@@ -305,6 +378,9 @@ class XCellAdaptation:
         actuators = {"collective": col, "lon": lon, "lat": lat, "pedal": ped, "throttle": ff["throttle"]}
         q_t = frames.attitude(frames.euler_to_quat(ph_cmd, th_cmd, self.psi_ref))
         thrust = ff["thrust"] + dtdc * (col - col0)
+        # the observer's T̂: thrust of this collective linearised about the unloaded trim, less
+        # the collective the climb's inflow takes (the climb feed-forward, at the measured rate)
+        self.thrust_prev = ff["thrust"] + dtdc * (col - ff["collective"] - c.k_ff_climb * (-w_d))
         target = {
             "quaternion": q_t.tolist(),
             "yaw_rate": float(frames.world_vec([0.0, 0.0, r_cmd])[2]),

@@ -38,6 +38,10 @@ Choices beyond NOTES (each a switch; defaults in brackets):
 - ``controller.a_l_gain`` [1 = paper]: scale of the swing feedforward A_ℓ. With perfectly
   tracking (kinematic) UAVs and a measured α̇ it forms a loop of gain a_l_gain through the
   pendulum; 1 and 0.5 diverge within seconds against the lumped-mass payload, 0 does not.
+- ``landing.swing_damping``, ``swing_lead``, ``swing_washout`` [0, 0, 0 = paper]: anti-sway
+  term c·h·(sin α + τ_s cos α·α̇)·e⊥, washed out with τ_w, in the x-y rows of the landing law
+  (landing and touchdown): the measured-bar x-y loop undamps the bar's lateral pendulum when the
+  UAVs lag their commands.
 - ``controller.projector`` ["paper"], ``controller.jacobian`` ["exact"],
   ``controller.gamma1_dot_ff`` ["zero"], ``zm_dot_ff`` / ``gamma2_dot_ff`` ["filtered", τ =
   ``ff_tau``].
@@ -197,6 +201,22 @@ class LandingParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     ramp_depth: Annotated[float, Meta(ge=0.0, description="ramp ends at h_r − ramp_depth, m")] = 0.15
     settle_fraction: Annotated[float, Meta(gt=0.0, le=0.5, description="each end carries at least this share of the bar weight")] = 0.4
     settle_time: Annotated[float, Meta(gt=0.0, description="contact held this long without a break, s")] = 1.0
+    #: swing damping of the landing law (0 = the paper's law). The x-y rows feed back the
+    #: measured bar centre, which swings on its cables (lateral pendulum α, period ≈ 4 s): with
+    #: velocity-commanded UAVs that lag their commands (first order, τ) this position loop
+    #: (slope k_ℓ = k_ℓ,1 k_ℓ,2 ≈ 0.19/s) undamps the swing: the characteristic polynomial
+    #: (s² + ω0²)(s + k_ℓ) + (c − k_ℓ)s² = 0 (τ = 0) needs c > k_ℓ, and with τ = 0.8 s and c = 0
+    #: the swing grows at ≈ 0.04/s (seen with the X-Cells: ±0.3 m swing at the platforms). The
+    #: term c·h·(sin α + τ_s cos α·α̇)·e⊥ (e⊥ = [sγ2, −cγ2], the swing direction of eqs. (4)–(5),
+    #: h sin α the bar's lateral offset under the suspension) added to the x-y rows moves the
+    #: suspension toward the swinging bar (anti-sway); the lead τ_s ≈ τ offsets the UAVs' lag
+    #: (c = 1/s, τ_s = τ = 0.8 s: swing decay ≈ 0.5/s, damping ratio ≈ 0.3). The term is
+    #: washed out (high-pass τ_w s/(1 + τ_w s)): a steady α (the bar's outward lean in a turn,
+    #: the attachment points' offset under tilted UAVs) would otherwise shift the bar by
+    #: ≈ c·h·sin α / k_ℓ (≈ 8 cm for α = 0.004 rad); τ_w = 4 s keeps the swing decay ≈ 0.46/s.
+    swing_damping: Annotated[float, Meta(ge=0.0, description="c: suspension velocity per metre of lateral bar swing h sin α in landing and touchdown, 1/s (0 = paper)")] = 0.0
+    swing_lead: Annotated[float, Meta(ge=0.0, description="τ_s: lead of the swing-damping term on the swing rate (≈ the UAVs' velocity lag), s")] = 0.0
+    swing_washout: Annotated[float, Meta(ge=0.0, description="τ_w: washout (high-pass) time constant of the swing-damping term, s (0 = none)")] = 0.0
 
 
 # ----------------------------------------------------------------------------------------------
@@ -317,6 +337,7 @@ class FormationController:
         self.zm_rate = FilteredRate(self.p.ff_tau)
         self.bar_yaw_rate = FilteredRate(self.p.ff_tau, angle=True)
         self.g1_rate = FilteredRate(self.p.ff_tau)
+        self.swing_lp = LowPass(self.L.swing_washout or 1.0)  # washout of the landing swing damping
         self.t_prev: float | None = None
         self._vhat = np.array([math.cos(self.p.trajectory.heading), math.sin(self.p.trajectory.heading)])
         self._psi_prev = [None, None]
@@ -460,6 +481,8 @@ class FormationController:
         bar_yaw_dot = self.bar_yaw_rate.update(bar_yaw, fdt)
         if stage != prev_stage:
             self.zm_rate.reset()
+            if stage == LANDING:
+                self.swing_lp.reset()
             if stage == TOUCHDOWN:
                 self._z_td0 = None
         diag = dict(formation=f, bar=bar, potential=pot)
@@ -471,7 +494,7 @@ class FormationController:
             if robots:
                 vm, rerr = self._robot_cmd(rp, self._path_gamma(rp), rp["theta_dot"])
         elif stage in (LANDING, TOUCHDOWN):
-            v, status, d2 = self._landing(t, q, f, bar, xl, bar_yaw, bar_pitch, rp, stage, fdt)
+            v, status, d2 = self._landing(t, q, f, bar, xl, bar_yaw, bar_pitch, rp, stage, fdt, meas)
             diag.update(d2)
             gdot = bar_yaw_dot if p.gamma2_dot_ff == "filtered" else 0.0
             vm, rerr = self._robot_cmd(rp, bar_yaw, gdot)
@@ -542,7 +565,21 @@ class FormationController:
         )
         return res.v, status, dict(tasks=tasks, nav=res, psi_ref=psi_s, gamma2_ref=g2s)
 
-    def _landing(self, t, q, f, bar, xl, bar_yaw, bar_pitch, rp, stage, dt):
+    def _swing_damping(self, f, bar, meas: Measurement, dt: float) -> np.ndarray:
+        """Anti-sway term (2,) m/s of the landing x-y rows: c·h·(sin α + τ_s cos α·α̇)·e⊥, with
+        e⊥ = [sin γ2, −cos γ2] the horizontal swing direction of eqs. (4)–(5), washed out with
+        τ_w (LandingParams ``swing_*``); dt (s) the filter step."""
+        L = self.L
+        if L.swing_damping == 0.0:
+            return np.zeros(2)
+        a, ad = float(meas.alpha), float(meas.alpha_dot)
+        sw = L.swing_damping * bar.h * (math.sin(a) + L.swing_lead * math.cos(a) * ad)
+        sw = sw * np.array([math.sin(f.gamma2), -math.cos(f.gamma2)])
+        if L.swing_washout > 0.0:  # high-pass: starts at 0 (the low-pass starts at the first sample)
+            sw = sw - self.swing_lp.update(sw, dt)
+        return sw
+
+    def _landing(self, t, q, f, bar, xl, bar_yaw, bar_pitch, rp, stage, dt, meas):
         p, L = self.p, self.L
         xi_m, xi_m_dot = rp["xi_m"], rp["xi_m_dot"]
         d_r = float(np.linalg.norm(xl - np.array([xi_m[0], xi_m[1], L.h_r])))
@@ -570,13 +607,14 @@ class FormationController:
             g2_t = tk.wrap_pi(theta - bar_yaw)
         psi_t = [tk.wrap_2pi(theta - q[3]), tk.wrap_2pi(theta - q[7])]
         A = bar.A_l
+        sw = self._swing_damping(f, bar, meas, dt)
         J = np.vstack([f.J_d, f.J_gamma1, bar.J_l[2], bar.J_l[0], bar.J_l[1], f.J_gamma2, tk.J_PSI1, tk.J_PSI2])
         b = np.array([
             p.k_d[0] * math.tanh(p.k_d[1] * d_t),
             L.k_gamma1[0] * math.tanh(-L.k_gamma1[1] * bar_pitch),
             z_ref_dot + p.k_lz[0] * math.tanh(p.k_lz[1] * e[2]) - A[2],
-            xi_m_dot[0] + p.k_lx[0] * math.tanh(p.k_lx[1] * e[0]) - A[0],
-            xi_m_dot[1] + p.k_ly[0] * math.tanh(p.k_ly[1] * e[1]) - A[1],
+            xi_m_dot[0] + p.k_lx[0] * math.tanh(p.k_lx[1] * e[0]) - A[0] + sw[0],
+            xi_m_dot[1] + p.k_ly[0] * math.tanh(p.k_ly[1] * e[1]) - A[1] + sw[1],
             theta_dot + p.k_gamma2[0] * math.tanh(p.k_gamma2[1] * g2_t),
             theta_dot + p.k_psi1[0] * math.tanh(p.k_psi1[1] * psi_t[0]),
             theta_dot + p.k_psi2[0] * math.tanh(p.k_psi2[1] * psi_t[1]),
@@ -588,7 +626,7 @@ class FormationController:
             reference=ref,
             reference_velocity=[float(xi_m_dot[0]), float(xi_m_dot[1]), float(z_ref_dot)],
         )
-        return v, status, dict(J_landing=J, b_landing=b, z_m=z_m, d_r=d_r)
+        return v, status, dict(J_landing=J, b_landing=b, z_m=z_m, d_r=d_r, swing_damping=sw)
 
     def _settled(self, t, q, f, meas, rp):
         """Settled: UAVs hold their height and follow the robots' midpoint in x-y (slack cables)."""

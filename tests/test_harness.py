@@ -176,3 +176,78 @@ def test_hanging_bar_swing_period():
     T_meas = (zc[-1] - zc[0]) * 0.005 / (len(zc) - 1)
     Lh = math.sqrt(16 - 1)
     assert abs(T_meas - 2 * math.pi * math.sqrt(Lh / p.g)) < 0.02 * T_meas
+
+
+# --- swing damping of the landing law (issue 7) ------------------------------------------------
+def _landing_start(d=4.0, off=3.0, z=3.0):
+    """Formation 3 m outside the robots' start (9, ±1) on the circle, bar 2.6 m above h_r, along
+    the path with UAV 1 ahead: d_r < 10 m and no obstacles, so the first step switches to landing."""
+    h = math.sqrt(16.0 - 0.25 * (d - 2.0) ** 2)
+    q = np.array([9 + off, d / 2, z + h + 0.25, math.pi / 2, 9 + off, -d / 2, z + h + 0.25, math.pi / 2])
+    return q, np.array([9.0, 1.0, 9.0, -1.0])
+
+
+def test_landing_swing_damping_term():
+    """The term added to the x-y rows is c·h·(sin α + τ_s cos α α̇)·[sγ2, −cγ2]: it points from the
+    suspension toward the swinging bar (eqs. (4)–(5): the bar centre moves by h sin α e⊥); the
+    washout removes a constant α and lets a change decay as exp(−t/τ_w)."""
+    from barlift.controller.formation import FormationController, Measurement
+
+    q, qm = _landing_start()
+    geom = tk.Geometry()
+    a, ad, c, ts = 0.05, 0.1, 1.0, 0.8
+    outs = {}
+    for name, lp in (("off", LandingParams()), ("on", LandingParams(swing_damping=c, swing_lead=ts))):
+        ctl = FormationController(ControllerParams(a_l_gain=0.0), lp, geometry=geom)
+        outs[name] = ctl.update(Measurement(t=0.0, q=q, qm=qm, qm_dot=np.zeros(4), alpha=a, alpha_dot=ad), DT)
+        assert ctl.stage == "landing"
+    f = tk.formation(q)
+    h = tk.bar_model(q, a, 0.0, geom).h
+    e_perp = np.array([math.sin(f.gamma2), -math.cos(f.gamma2)])
+    expect = c * h * (math.sin(a) + ts * math.cos(a) * ad) * e_perp
+    db = outs["on"].diag["b_landing"] - outs["off"].diag["b_landing"]
+    assert np.allclose(db[3:5], expect, atol=1e-12) and np.allclose(np.delete(db, [3, 4]), 0.0, atol=1e-12)
+    bar = tk.bar_model(q, a, 0.0, geom)
+    assert (bar.xi_l[:2] - 0.5 * (q[0:2] + q[4:6])) @ expect > 0  # toward the bar's offset
+    # washout: constant α → no term; a step in α → c·h·Δsin α, decaying with τ_w
+    tw = 4.0
+    ctl = FormationController(ControllerParams(a_l_gain=0.0), LandingParams(swing_damping=c, swing_washout=tw), geometry=geom)
+    sw = []
+    for k in range(int(round(8.0 / DT)) + 1):
+        al = a if k * DT < 4.0 else 2 * a
+        sw.append(ctl.update(Measurement(t=k * DT, q=q, qm=qm, qm_dot=np.zeros(4), alpha=al), DT).diag["swing_damping"])
+    sw = np.array(sw) @ e_perp
+    k4 = int(round(4.0 / DT))
+    assert np.abs(sw[:k4]).max() < 1e-12
+    step = c * h * (math.sin(2 * a) - math.sin(a))
+    assert sw[k4] == pytest.approx(step, rel=0.01)
+    assert sw[-1] == pytest.approx(step * math.exp(-4.0 / tw), rel=0.02)
+
+
+@pytest.mark.parametrize("c", [0.0, 1.0])
+def test_landing_swing_damping_closed_loop(c):
+    """Coupled swing, kinematic UAVs, landing from 3 m beside the robots. With the suspension
+    following its velocity command, the x-y loop on the measured bar (slope k = k_ℓ,1 k_ℓ,2) and the
+    damping term c give (s² + 2ζω0 s + ω0²)(s + k) + (c − k)s² = 0: for ω0 ≫ k, c the swing decays at
+    σ ≈ ζω0 + (c − k)/2 — the measured-bar loop alone removes k/2 of the bar's own damping, c = 1/s
+    adds ≈ 0.4/s. The bar settles on the robots either way, within the touchdown tolerance."""
+    lp = LandingParams(swing_damping=c, swing_washout=4.0 if c else 0.0)
+    bp = HangingBarParams(swing="coupled")
+    r = run_harness(ControllerParams(a_l_gain=0.0), lp, bar=bp, duration=30.0, dt=DT, obstacles=None, wind=None,
+                    initial=_landing_start())
+    t, a = r["t"], r["alpha"]
+    n = int(round(4.0 / DT))
+    osc = a - np.convolve(a, np.ones(n) / n, mode="same")
+    peaks = []
+    for s in np.arange(2.0, 12.0, 2.0):  # one peak of |α| per half period (≈ 2 s)
+        m = (t >= s) & (t < s + 2.0)
+        i = int(np.argmax(np.abs(osc[m])))
+        peaks.append((t[m][i], abs(osc[m][i])))
+    tp, ap = np.array(peaks).T
+    sigma = -np.polyfit(tp, np.log(ap), 1)[0]
+    h = math.sqrt(bp.cable_length**2 - 0.25 * (4.0 - bp.bar_length) ** 2)
+    w0 = math.sqrt(bp.g / h)
+    k = P.k_lx[0] * P.k_lx[1]
+    assert sigma == pytest.approx(bp.zeta * w0 + (c - k) / 2, rel=0.3)
+    assert r["settled_time"] is not None
+    assert np.hypot(*(r["bar_center"][-1, :2] - r["robot_mid"][-1])) < L.touchdown_xy

@@ -131,3 +131,131 @@ def test_load_hint_reduces_the_load_transient():
     _, v0, _, _, _ = fly(zero, 3.0, load=25.0)
     _, v1, _, _, _ = fly(zero, 3.0, load=25.0, hint=True)
     assert np.max(np.abs(v1[:, 2])) < 0.3 * np.max(np.abs(v0[:, 2]))
+
+
+# --- coordinated turn, load hint and load observer (issue 7: landing on the robots' circle) -----
+V_TURN, W_TURN = 0.5, 0.5 / 9.0  # the robots' circle: 0.5 m/s on R = 9 m
+PULL = np.array([-9.7, 0.0, -24.5])  # cable pull in the heading frame (fwd, left, up), N: landing
+HINT_H = 6.1  # the t = 0 hint's horizontal part, N, backward at the initial heading (paper.toml)
+
+
+def turn(cascade: XCellCascadeParams, *, hint: bool, duration=35.0, psi0=math.pi / 2):
+    """From hover, a 0.5 m/s velocity command turning at ω = v/R with yaw rate ω (the landing on
+    the 9 m circle), a cable pull fixed in the heading frame; optional world-fixed t = 0 hint.
+    Returns the command-minus-velocity error (along-track, toward the centre) over the last 10 s."""
+    p = XCellParams()
+    heli = XCell(p, rho=RHO, g=G, position=[0.0, 0.0, 10.0], velocity=[0.0, 0.0, 0.0], yaw=psi0, attach_offset=0.25)
+    ap = XCellAdaptation(cascade, p, rho=RHO, g=G)
+    h = np.array([-HINT_H * math.cos(psi0), -HINT_H * math.sin(psi0), PULL[2]]) if hint else None
+    every = int(round(cascade.period / DT))
+    act, errs = None, []
+    for k in range(int(round(duration / DT))):
+        t = k * DT
+        st = heli.state()
+        th = psi0 + W_TURN * max(t - 5.0, 0.0)
+        cmd = np.array([V_TURN * math.cos(th), V_TURN * math.sin(th), 0.0, W_TURN]) if t >= 5.0 else np.zeros(4)
+        psi = st["yaw"]
+        f = np.array([PULL[0] * math.cos(psi) - PULL[1] * math.sin(psi),
+                      PULL[0] * math.sin(psi) + PULL[1] * math.cos(psi), PULL[2]])
+        if k % every == 0:
+            act, _ = ap.update(cascade.period, cmd, st, f_ext=h)
+        heli.step(DT, act, f, np.zeros(3))
+        if t >= duration - 10.0:
+            tan, nrm = np.array([math.cos(th), math.sin(th)]), np.array([-math.sin(th), math.cos(th)])
+            e = cmd[:2] - np.asarray(st["velocity"][:2])
+            errs.append((e @ tan, e @ nrm))
+    return np.array(errs)
+
+
+def test_turn_lag_of_the_world_frame_reference_model():
+    """Filtered in NED, the reference model of a command turning with the vehicle lags by
+    ref_tau_h·ω: the integrators hold the velocity ≈ ref_tau_h·ω·v short toward the centre."""
+    cas = XCellCascadeParams(ref_frame="world")
+    e = turn(cas, hint=False)
+    lag = cas.ref_tau_h * W_TURN * V_TURN  # 0.022 m/s
+    assert np.mean(e[:, 1]) == pytest.approx(lag, rel=0.1)
+    assert np.max(np.abs(e[:, 0])) < 0.2 * lag
+
+
+def test_turn_world_fixed_hint_error():
+    """A world-fixed horizontal hint rotates in the loops' frame at ω: the PI velocity loop
+    follows that tilt disturbance of amplitude H/T with the error (H/T)/|k_u + k_ui/(jω)|."""
+    cas = XCellCascadeParams(ref_frame="heading", load_hint="world")
+    e = turn(cas, hint=True)
+    T = XCellParams().mass * G - PULL[2]
+    expect = (HINT_H / T) / abs(complex(cas.k_u, -cas.k_ui / W_TURN))  # ≈ 0.064 m/s
+    assert np.mean(np.hypot(e[:, 0], e[:, 1])) == pytest.approx(expect, rel=0.1)
+
+
+def test_turn_heading_frame_reference_and_hint():
+    """ref_frame = load_hint = "heading": the command and the hint are constant in the loops' frame,
+    so the turn is flown without a steady velocity error (< 10 % of the world-frame lag)."""
+    cas = XCellCascadeParams(ref_frame="heading", load_hint="heading")
+    e = turn(cas, hint=True)
+    assert np.max(np.hypot(e[:, 0], e[:, 1])) < 0.1 * cas.ref_tau_h * W_TURN * V_TURN
+
+
+K_CABLE = 1000.0  # N/m: series stiffness of a 40-link cable of 40000 N/m links
+
+
+def set_down(cascade: XCellCascadeParams, duration=14.0, t0=8.0, v=0.05):
+    """Hover with a 24.5 N load hanging on a cable of stiffness K_CABLE (hint = the load); from
+    t0 the load rests on a platform (tension 24.5 + K_CABLE·(z − z(t0)), ≥ 0) and the vehicle is
+    commanded down at v. Returns (t, tension)."""
+    p = XCellParams()
+    heli = XCell(p, rho=RHO, g=G, position=[0.0, 0.0, 10.0], velocity=[0.0, 0.0, 0.0], yaw=0.0, attach_offset=0.25)
+    ap = XCellAdaptation(cascade, p, rho=RHO, g=G)
+    hint = np.array([0.0, 0.0, -24.5])
+    every = int(round(cascade.period / DT))
+    act, z0, ts, fs = None, None, [], []
+    for k in range(int(round(duration / DT))):
+        t = k * DT
+        st = heli.state()
+        if t >= t0 and z0 is None:
+            z0 = st["position"][2]
+        load = 24.5 if z0 is None else float(np.clip(24.5 + K_CABLE * (st["position"][2] - z0), 0.0, 24.5))
+        if k % every == 0:
+            act, _ = ap.update(cascade.period, np.array([0.0, 0.0, -v if t >= t0 else 0.0, 0.0]), st, f_ext=hint)
+        heli.step(DT, act, np.array([0.0, 0.0, -load]), np.zeros(3))
+        ts.append(t)
+        fs.append(load)
+    return np.array(ts), np.array(fs)
+
+
+def test_load_observer_sets_a_load_down():
+    """Setting a slung load down on a stiff cable: with the collective integrator alone the vehicle
+    descends at ≈ v·I/(I + k_c) (I = k_wi ∂T/∂col ≈ 33 N/m), the cable unloads at ≈ 1.6 N/s and
+    still carries more than half the load 5 s after the start; the load observer takes the
+    weight change as it comes, so the cable is slack within the observer lag + 24.5 N/(k_c v)."""
+    t, f0 = set_down(XCellCascadeParams())
+    t, f1 = set_down(XCellCascadeParams(load_observer_tau=0.3))
+    at = np.searchsorted(t, 8.0 + 5.0)
+    assert f0[at] > 0.5 * 24.5
+    assert f1[at] < 0.1 * 24.5
+
+
+@pytest.mark.parametrize("name,axis,amp", CASES, ids=[c[0] for c in CASES])
+def test_velocity_step_with_load_observer(name, axis, amp):
+    """The observer keeps the issue 4 step responses (with the 25 N load and its hint)."""
+    cas = XCellCascadeParams(load_observer_tau=0.3)
+    p = XCellParams()
+    heli = XCell(p, rho=RHO, g=G, position=[0.0, 0.0, 10.0], velocity=[0.0, 0.0, 0.0], yaw=0.0, attach_offset=0.25)
+    ap = XCellAdaptation(cas, p, rho=RHO, g=G)
+    f = np.array([0.0, 0.0, -25.0])
+    every = int(round(cas.period / DT))
+    n = int(round((T_STEP + 5.0) / DT))
+    ts, vs = np.empty(n), np.empty(n)
+    act = None
+    for k in range(n):
+        t = k * DT
+        st = heli.state()
+        c = np.zeros(4)
+        if t >= T_STEP:
+            c[axis] = amp
+        if k % every == 0:
+            act, _ = ap.update(cas.period, c, st, f_ext=f)
+        heli.step(DT, act, f, np.zeros(3))
+        ts[k], vs[k] = t, st["velocity"][axis]
+    rise, over = step_metrics(ts, vs, amp)
+    assert rise < 2.5 and over < 0.25, (rise, over)
+    assert abs(vs[-1] - amp) < 0.1 * amp
