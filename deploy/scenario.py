@@ -105,7 +105,9 @@ class DeploySection(_S):
     inproc: bool = False
     processes: dict[str, list[str]] = {}
     zenoh_config: str = ""
-    start_timeout: PosSeconds = 60.0
+    #: time for every process to start, compile its models (numba, cold cache on a new machine:
+    #: minutes on 2 cores) and pass the start barrier
+    start_timeout: PosSeconds = 600.0
     #: a node whose liveliness is lost, or whose process exits, stops the run within this time
     loss_timeout: PosSeconds = 1.0
 

@@ -85,14 +85,15 @@ def test_sigint_of_the_launcher_closes_a_readable_recording(tmp_path):
 
 
 def test_malformed_messages_are_dropped_and_counted(tmp_path):
-    launcher, path = _launcher(tmp_path, ["run.duration=6.0", 'run.run_id="badmsg"'])
+    launcher, path = _launcher(tmp_path, ["run.duration=12.0", 'run.run_id="badmsg"'])
     launcher.rt_factor = 3.0
     out = {}
     th = threading.Thread(target=lambda: out.setdefault("res", launcher.run()))
     th.start()
-    while launcher.endpoint is None or "plant" not in launcher.children:
+    t_dead = time.time() + 120
+    while launcher.progress_t < 0.5:  # the run has started: every subscriber is declared
+        assert time.time() < t_dead and th.is_alive()
         time.sleep(0.01)
-    time.sleep(1.0)
     s = zenoh.open(make_config(connect=[launcher.endpoint]))
     time.sleep(0.5)
     k = key("badmsg", "toy/force")
@@ -111,7 +112,7 @@ def test_malformed_messages_are_dropped_and_counted(tmp_path):
     assert res.ok, res.reason  # the plant kept running to the end
     st = read_json(path)["node/plant/status"][-1]
     assert st["dropped_by_topic"].get("toy/force", 0) >= len(garbage)
-    assert st["t"] == pytest.approx(6.0)
+    assert st["t"] == pytest.approx(12.0)
 
 
 @pytest.mark.parametrize(
