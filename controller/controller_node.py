@@ -4,8 +4,9 @@ Kind ``formation`` (scenario ``[controller] kind = "formation"``), period 20 ms.
 
 Inputs (any may be None — no producer or nothing received yet):
 ``uav/1/state``, ``uav/2/state`` (required to control: without both the node holds, zero
-commands), ``payload/state`` (bar centre, yaw, pitch, α, α̇, cable forces, contacts; without it
-the model bar of eqs. (4)–(5) with α = 0 stands in and the weight task is idle),
+commands; their velocities and yaw rates are q̇ for the anti-sway lead), ``payload/state`` (bar
+centre, ends and their velocities, yaw, pitch, α, α̇, cable forces, contacts; without it the
+model bar of eqs. (4)–(5) with α = 0 stands in and the weight task is idle),
 ``ugv/1/state``, ``ugv/2/state`` (without both: no robot commands are computed — zero
 ``ugv/j/cmd_vel`` — and no landing), ``env/obstacles``.
 
@@ -203,7 +204,7 @@ class ControllerNode(Node):
             return self._outputs(self.ctl.hold_output(t, FAILSAFE, q), FAILSAFE)
         if s1 is None or s2 is None:
             return self._outputs(self.ctl.hold_output(t, IDLE), IDLE)
-        meas = Measurement(t=float(t), q=self._q(s1, s2))
+        meas = Measurement(t=float(t), q=self._q(s1, s2), q_dot=self._q_dot(s1, s2))
         ps = inputs.get("payload/state")
         if ps is not None:
             meas.bar_center = np.asarray(ps.bar_center, float)
@@ -212,6 +213,7 @@ class ControllerNode(Node):
             meas.bar_pitch = float(ps.bar_pitch)
             meas.alpha = float(ps.alpha)
             meas.alpha_dot = float(ps.alpha_dot)
+            meas.bar_end_velocities = np.asarray(ps.bar_end_velocities, float)
             meas.forces = np.linalg.norm(np.asarray(ps.cable_force, float), axis=1)
             meas.contact = (bool(ps.in_contact[0]), bool(ps.in_contact[1]))
             meas.contact_force = (float(ps.contact_force[0]), float(ps.contact_force[1]))
@@ -229,3 +231,8 @@ class ControllerNode(Node):
     @staticmethod
     def _q(s1: UavState, s2: UavState) -> np.ndarray:
         return np.array([*s1.position, s1.yaw, *s2.position, s2.yaw], float)
+
+    @staticmethod
+    def _q_dot(s1: UavState, s2: UavState) -> np.ndarray:
+        """[v1, ψ̇1, v2, ψ̇2] (world m/s; yaw rate ≈ body z rate, rad/s)."""
+        return np.array([*s1.velocity, s1.angular_velocity[2], *s2.velocity, s2.angular_velocity[2]], float)

@@ -42,6 +42,15 @@ Choices beyond NOTES (each a switch; defaults in brackets):
   term c·h·(sin α + τ_s cos α·α̇)·e⊥, washed out with τ_w, in the x-y rows of the landing law
   (landing and touchdown): the measured-bar x-y loop undamps the bar's lateral pendulum when the
   UAVs lag their commands.
+- ``controller.sway_damping``, ``sway_lead``, ``sway_washout`` [0, 0, 0 = paper]: anti-sway of
+  every bar row in navigation, landing and touchdown (until a bar end touches its platform):
+  c_j·washout(s_j + τ_s ṡ_j) with s the measured bar's offset from its static hang under the
+  suspension (:func:`barlift.controller.tasks.sway_offset`: lateral, longitudinal, vertical,
+  yaw; pitch in the landing γ1 row). Feeding back the measured bar through UAVs that track their
+  command takes k/2 (k the row's slope) of damping from each oscillation of the bar on its
+  cables (lateral and longitudinal swing, torsion, bounce, pitching); the term gives ≈ (c − k)/2
+  back. With kinematic UAVs and the real payload the paper's law alone lets these swings grow
+  until the cables go slack (issue 6).
 - ``controller.projector`` ["paper"], ``controller.jacobian`` ["exact"],
   ``controller.gamma1_dot_ff`` ["zero"], ``zm_dot_ff`` / ``gamma2_dot_ff`` ["filtered", τ =
   ``ff_tau``].
@@ -146,10 +155,41 @@ class ControllerParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True)
     gamma2_dot_ff: Literal["filtered", "zero"] = "filtered"
     #: scale of the swing feedforward A_ℓ (and of α̇ in A_V), 1 = the paper. With UAVs that track
     #: their velocity command perfectly (``uav.N.model = "kinematic"``) and a measured α̇, the term
-    #: closes a loop of gain a_l_gain through the pendulum (moving the suspension against the swing
-    #: changes the measured swing rate itself) that diverges for 0.5 and 1 — use 0 there.
+    #: closes a loop of gain a = a_l_gain through the pendulum (moving the suspension against the
+    #: swing changes the measured swing rate itself): the lateral swing y then obeys
+    #: (1 − a)ÿ − k(1 − a)ẏ + ω²y = −k²x_ℓ (k the x-y slope) — no damping for any a < 1 (the k/2
+    #: growth of the measured-bar loop stays, at a frequency raised by 1/√(1 − a)) and an
+    #: ill-posed loop for a = 1, which diverges within seconds with the sampled controller.
+    #: Use 0 and the anti-sway term (``sway_damping``) instead.
     a_l_gain: Annotated[float, Meta(ge=0.0, le=1.0, description="scale of the swing feedforward A_ℓ; 1 = paper")] = 1.0
     ff_tau: Annotated[float, Meta(gt=0.0, description="low-pass time constant of the finite-difference feedforwards, s")] = 0.3
+    #: anti-sway ("suspension damping"; 0 = the paper's law) in navigation, landing and touchdown
+    #: until a bar end touches its platform (then the bar no longer hangs free; the term stays off).
+    #: The bar rows (x, y, z, γ2; γ1 in landing) feed back the measured bar, which hangs on its
+    #: cables and oscillates relative to the suspension: lateral pendulum (≈ 4 s), longitudinal
+    #: swing, torsion about the vertical, vertical bounce and pitching on the elastic cables
+    #: (≈ 3 Hz). With vehicles that track their velocity command (kinematic UAVs) that loop
+    #: gives each such mode a negative damping of half its row's slope k = k_1 k_2 (suspension
+    #: ẋ_u = −k x_b, bar ẍ_b = ω²(x_u − x_b): s³ + ω²s + kω² = 0, roots ≈ ±jω + k/2): the swings
+    #: grow at ≈ 0.09/s (x, y, z), 0.19/s (yaw), ≈ 0.35/s (pitch, landing) from any disturbance.
+    #: The term c_j·washout(s_j + τ_s ṡ_j) added to row j, with s the bar's offset from its static
+    #: hang under the suspension (:func:`barlift.controller.tasks.sway_offset`), moves the
+    #: suspension toward the displaced bar (ẋ_u = c·(x_b − x_u) − k x_b): each mode then decays
+    #: at ≈ (c_j − k)/2 (c_j > k needed). Gains [c⊥, c∥, c_z, c_γ2, c_γ1] (lateral, longitudinal,
+    #: vertical, yaw, pitch — the pitch term acts in the landing stages only, where γ̃1 is the
+    #: measured bar pitch). The lead τ_s (≈ the UAVs' velocity lag) acts on the horizontal
+    #: components (lateral, longitudinal, yaw): the vertical and pitch modes (≈ 3 Hz) are far
+    #: beyond any UAV's bandwidth, and a lead there only adds a delayed stiffness. With UAVs that
+    #: track their command the lead lowers the decay to ≈ (c/(1 + cτ_s) − k)/2 and passes the
+    #: fast (bounce, pitching) content of the measured rates to the commands: keep it 0 there.
+    #: The washout τ_w keeps steady offsets (lean in turns and wind, the cables' stretch) from
+    #: moving the bar.
+    sway_damping: Annotated[
+        list[Annotated[float, Meta(ge=0.0)]],
+        Meta(min_length=5, max_length=5, description="[c_lateral, c_longitudinal, c_vertical, c_yaw, c_pitch] 1/s (0 = paper)"),
+    ] = msgspec.field(default_factory=lambda: [0.0, 0.0, 0.0, 0.0, 0.0])
+    sway_lead: Annotated[float, Meta(ge=0.0, description="τ_s: lead of the horizontal anti-sway terms on the offset rate, s")] = 0.0
+    sway_washout: Annotated[float, Meta(ge=0.0, description="τ_w: washout (high-pass) time constant of the anti-sway term, s (0 = none)")] = 0.0
     # failsafe
     stale_timeout: Annotated[float, Meta(gt=0.0, description="realtime: input older than this (s) -> failsafe")] = 0.25
     startup_grace: Annotated[float, Meta(ge=0.0, description="no stale-input failsafe before this sim time, s")] = 1.0
@@ -227,6 +267,8 @@ class Measurement:
     t: s. q: (8,) [ξ1, ψ1, ξ2, ψ2] UAV g.c. positions (m) and yaws (rad).
     Bar (``payload/state``): bar_center (3,), bar_ends (2, 3) m, bar_yaw, bar_pitch rad, alpha,
     alpha_dot (rad, rad/s), forces (2,) ‖F_i‖ N, contact (2,) bool, contact_force (2,) N.
+    bar_end_velocities (2, 3) m/s and q_dot (8,) [UAV velocities m/s, yaw rates rad/s]: the
+    rate of the anti-sway offset (``controller.sway_lead``; without them the lead is off).
     Robots: qm (4,) control points m, qm_dot (4,) m/s. Obstacles: (N, 3) m, (N, 3) m/s.
     """
 
@@ -238,6 +280,8 @@ class Measurement:
     bar_pitch: float | None = None
     alpha: float = 0.0
     alpha_dot: float = 0.0
+    bar_end_velocities: np.ndarray | None = None
+    q_dot: np.ndarray | None = None
     forces: np.ndarray | None = None
     contact: tuple[bool, bool] | None = None
     contact_force: tuple[float, float] | None = None
@@ -338,6 +382,8 @@ class FormationController:
         self.bar_yaw_rate = FilteredRate(self.p.ff_tau, angle=True)
         self.g1_rate = FilteredRate(self.p.ff_tau)
         self.swing_lp = LowPass(self.L.swing_washout or 1.0)  # washout of the landing swing damping
+        self.sway_lp = LowPass(self.p.sway_washout or 1.0)  # washout of the anti-sway term
+        self._sway_free = True  # the bar hangs free (no contact yet): the anti-sway term acts
         self.t_prev: float | None = None
         self._vhat = np.array([math.cos(self.p.trajectory.heading), math.sin(self.p.trajectory.heading)])
         self._psi_prev = [None, None]
@@ -486,15 +532,20 @@ class FormationController:
             if stage == TOUCHDOWN:
                 self._z_td0 = None
         diag = dict(formation=f, bar=bar, potential=pot)
+        if meas.contact is not None and any(meas.contact):
+            self._sway_free = False  # a bar end touched a platform: no free suspension any more
+        sway = self._sway(q, f, meas, fdt) if stage in (NAVIGATION, LANDING, TOUCHDOWN) and self._sway_free else None
+        if sway is not None:
+            diag["sway"] = sway
         vm = None
         rerr: dict = {}
         if stage == NAVIGATION:
-            v, status, d2 = self._navigation(t, q, f, bar, pot, xl, bar_yaw, f_fil, rho, fdt)
+            v, status, d2 = self._navigation(t, q, f, bar, pot, xl, bar_yaw, f_fil, rho, fdt, sway)
             diag.update(d2)
             if robots:
                 vm, rerr = self._robot_cmd(rp, self._path_gamma(rp), rp["theta_dot"])
         elif stage in (LANDING, TOUCHDOWN):
-            v, status, d2 = self._landing(t, q, f, bar, xl, bar_yaw, bar_pitch, rp, stage, fdt, meas)
+            v, status, d2 = self._landing(t, q, f, bar, xl, bar_yaw, bar_pitch, rp, stage, fdt, meas, sway)
             diag.update(d2)
             gdot = bar_yaw_dot if p.gamma2_dot_ff == "filtered" else 0.0
             vm, rerr = self._robot_cmd(rp, bar_yaw, gdot)
@@ -520,7 +571,25 @@ class FormationController:
         return Output(v, vm, status, events, diag)
 
     # ------------------------------------------------------------------------------------------
-    def _navigation(self, t, q, f, bar, pot, xl, bar_yaw, f_fil, rho, dt):
+    def _sway(self, q, f, meas: Measurement, dt: float) -> np.ndarray | None:
+        """Anti-sway term (5,) [x, y, z m/s; γ2, γ1 rad/s] of the bar rows (``controller.sway_*``):
+        c_j·washout(s_j + τ_s ṡ_j) with s the measured bar's offset from its static hang
+        (:func:`barlift.controller.tasks.sway_offset`), the lateral and longitudinal parts along
+        e⊥ and e∥; None when off or without a measured bar (dt (s): filter step)."""
+        p = self.p
+        if not any(p.sway_damping) or meas.bar_ends is None:
+            return None
+        so = tk.sway_offset(q, meas.bar_ends, self.geom, f, meas.bar_end_velocities, meas.q_dot)
+        x = so.s.copy()
+        if so.s_dot is not None and p.sway_lead > 0.0:
+            x[[0, 1, 3]] += p.sway_lead * so.s_dot[[0, 1, 3]]
+        x = np.asarray(p.sway_damping, float) * x
+        if p.sway_washout > 0.0:  # high-pass: starts at 0 (the low-pass starts at the first sample)
+            x = x - self.sway_lp.update(x, dt)
+        u = x[0] * so.e_perp + x[1] * so.e_par
+        return np.array([u[0], u[1], x[2], x[3], x[4]])
+
+    def _navigation(self, t, q, f, bar, pot, xl, bar_yaw, f_fil, rho, dt, sway=None):
         p = self.p
         D, refs_uav, g2s, g2s_dot, psi_s, psi_s_dot = self._nav_refs(t)
         ref, ref_v = D[0], D[1]
@@ -555,6 +624,9 @@ class FormationController:
         if p.d_band == "constraint" and d_t != 0.0:
             J1 = np.vstack([J1, f.J_d])
             b1 = np.array([b1[0], b2[0]])
+        if sway is not None:  # the γ1 row (weight distribution) does not feed back the bar pitch
+            b2[2] += sway[2]
+            b3 += sway[[0, 1, 3]]
         tasks = [(J1, b1), (J2, b2), (J3, b3), (tk.J4, b4)]
         res = ns.navigation_law(tasks, p.projector)
         status = dict(
@@ -579,7 +651,7 @@ class FormationController:
             sw = sw - self.swing_lp.update(sw, dt)
         return sw
 
-    def _landing(self, t, q, f, bar, xl, bar_yaw, bar_pitch, rp, stage, dt, meas):
+    def _landing(self, t, q, f, bar, xl, bar_yaw, bar_pitch, rp, stage, dt, meas, sway=None):
         p, L = self.p, self.L
         xi_m, xi_m_dot = rp["xi_m"], rp["xi_m_dot"]
         d_r = float(np.linalg.norm(xl - np.array([xi_m[0], xi_m[1], L.h_r])))
@@ -619,6 +691,8 @@ class FormationController:
             theta_dot + p.k_psi1[0] * math.tanh(p.k_psi1[1] * psi_t[0]),
             theta_dot + p.k_psi2[0] * math.tanh(p.k_psi2[1] * psi_t[1]),
         ])
+        if sway is not None:
+            b[[3, 4, 2, 5, 1]] += sway
         v, _ = ns.landing_law(J, b, None, None)
         ref = [float(xi_m[0]), float(xi_m[1]), float(z_ref)]
         status = dict(

@@ -26,6 +26,10 @@ pendular angle α of the bar and the obstacle states. Every Jacobian printed in 
 - Ground robots (Section 3.5): ξ_m = (ξ_m1 + ξ_m2)/2, d_m = ‖ξ_m1 − ξ_m2‖,
   γ_m = atan2(y_m2 − y_m1, x_m2 − x_m1), with J_m, J_dm, J_γm (rows of 4).
 - Measured quantities (NOTES §3): :func:`measured_alpha`, :func:`bar_yaw_pitch`.
+- Suspension offset (anti-sway, :func:`sway_offset`): the measured bar's offset from its static
+  hang under the suspension (:func:`static_hang`: the equilibrium of the cables and bar in the
+  vertical plane of the attachment points) in the formation frame (lateral e⊥, longitudinal
+  e∥, vertical ẑ), in yaw (bar yaw − γ2) and in pitch, with its rate.
 """
 
 from __future__ import annotations
@@ -260,3 +264,178 @@ def measured_alpha(xi1: np.ndarray, xi2: np.ndarray, end1: np.ndarray, end2: np.
     r = 0.5 * (np.asarray(end1, float) + np.asarray(end2, float)) - 0.5 * (xi1 + xi2)
     g2 = math.atan2(xi2[1] - xi1[1], xi2[0] - xi1[0])
     return math.atan2(r[0] * math.sin(g2) - r[1] * math.cos(g2), -r[2])
+
+
+
+def _hang_ends(phi: float, D: float, H: float, L: float, b: float):
+    """Bar ends (u1, w1, u2, w2) of the planar cable–bar linkage with cable 1 at angle φ from the
+    vertical (attachment 1 at (0, 0), attachment 2 at (D, H)); None if it cannot close."""
+    e1u, e1w = L * math.sin(phi), -L * math.cos(phi)
+    du, dw = D - e1u, H - e1w
+    r = math.hypot(du, dw)
+    if not abs(L - b) < r < L + b:
+        return None
+    a = (b * b - L * L + r * r) / (2.0 * r)
+    hh = math.sqrt(max(b * b - a * a, 0.0))
+    pu, pw = e1u + a * du / r, e1w + a * dw / r
+    w_a, w_b = pw + hh * du / r, pw - hh * du / r
+    if w_a < w_b:  # the lower of the two closures: the hanging one
+        return e1u, e1w, pu - hh * dw / r, w_a
+    return e1u, e1w, pu + hh * dw / r, w_b
+
+
+_GOLD = 0.5 * (3.0 - math.sqrt(5.0))
+
+
+def static_hang(D: float, H: float, cable_length: float, bar_length: float, lam: float = 0.5) -> tuple[float, float, float]:
+    """Static equilibrium of the bar on two inextensible cables under fixed attachment points,
+    in their vertical plane: attachment 1 at (0, 0), attachment 2 at (D, H) (D > 0 horizontal
+    along e∥ toward attachment 2, H up; m). The bar's two equal end masses hang where the bar
+    centre is lowest (the linkage has one degree of freedom: cable 1's angle φ; a golden-section
+    search, then secant steps on the slope of the centre height). Returns (u, w, θ): the bar point (1 − λ)·end 1 + λ·end 2 (m, along
+    e∥ and up from attachment 1) and the bar pitch θ = atan2(w2 − w1, u2 − u1) (rad). With H = 0
+    it is the trapezoid of eqs. (4)–(5) (u = D/2, w = −h, θ = 0); with H ≠ 0 the bar pitches by
+    ≈ 2γ1 for the paper's geometry and its centre moves along e∥ (the model of eqs. (4)–(5) keeps
+    it parallel to the UAV segment, below the midpoint). Falls back to that model when the
+    linkage cannot close (e.g. D < ℓB − 2ℓC)."""
+    L, b = cable_length, bar_length
+
+    def height(phi: float) -> float:
+        e = _hang_ends(phi, D, H, L, b)
+        return math.inf if e is None else 0.5 * (e[1] + e[3])  # equal end masses: the bar's centre
+
+    def slope(phi: float) -> float:
+        """d(centre height)/dφ of the linkage (virtual work): end 1 moves ⊥ cable 1, end 2 ⊥
+        cable 2 at the rate that keeps the bar length; zero at the equilibrium."""
+        e = _hang_ends(phi, D, H, L, b)
+        if e is None:
+            return math.nan
+        v1u, v1w = L * math.cos(phi), L * math.sin(phi)
+        n2u, n2w = -(e[3] - H), e[2] - D  # ⊥ cable 2
+        bu, bw = e[2] - e[0], e[3] - e[1]
+        den = bu * n2u + bw * n2w
+        if abs(den) < 1e-12:
+            return math.nan
+        lam2 = (bu * v1u + bw * v1w) / den
+        return 0.5 * (v1w + lam2 * n2w)
+
+    phi0 = math.asin(max(-1.0, min(1.0, (D - b) / (2.0 * L))))
+    lo, hi = phi0 - 0.8, phi0 + 0.8
+    x1, x2 = lo + _GOLD * (hi - lo), hi - _GOLD * (hi - lo)
+    f1, f2 = height(x1), height(x2)
+    for _ in range(30):  # golden section: interval 1.6 · 0.618^30 ≈ 9e-7 rad
+        if f1 < f2:
+            hi, x2, f2 = x2, x1, f1
+            x1 = lo + _GOLD * (hi - lo)
+            f1 = height(x1)
+        else:
+            lo, x1, f1 = x1, x2, f2
+            x2 = hi - _GOLD * (hi - lo)
+            f2 = height(x2)
+    # then the simple root of the slope by secant steps (the flat minimum alone leaves φ
+    # uncertain to ≈ √ε; the root is accurate to rounding)
+    pa, pb = lo, hi
+    ga, gb = slope(pa), slope(pb)
+    for _ in range(12):
+        if not (math.isfinite(ga) and math.isfinite(gb)) or gb == ga:
+            break
+        pc = pb - gb * (pb - pa) / (gb - ga)
+        if not lo - 1e-3 <= pc <= hi + 1e-3:
+            break
+        pa, ga, pb, gb = pb, gb, pc, slope(pc)
+        if abs(pb - pa) < 1e-15:
+            break
+    if math.isfinite(gb) and lo - 1e-3 <= pb <= hi + 1e-3:
+        lo = hi = pb
+    e = _hang_ends(0.5 * (lo + hi), D, H, L, b)
+    if e is None:
+        d = math.hypot(D, H)
+        h = math.sqrt(max(L * L - 0.25 * (d - b) ** 2, EPS_DIST**2))
+        return 0.5 * D, 0.5 * H - h, math.atan2(H, D)
+    u = (1.0 - lam) * e[0] + lam * e[2]
+    w = (1.0 - lam) * e[1] + lam * e[3]
+    return u, w, math.atan2(e[3] - e[1], e[2] - e[0])
+
+
+@dataclass
+class SwayOffset:
+    """The measured bar's offset from its static hang under the suspension (:func:`sway_offset`).
+
+    s (5,): [lateral (m, along e⊥ = [sγ2, −cγ2, 0]), longitudinal (m, along e∥ = [cγ2, sγ2, 0]),
+    vertical (m, ẑ), yaw (rad, bar yaw − γ2 wrapped to (−π, π]), pitch (rad, bar pitch − the
+    static hang's pitch)]; s_dot (5,) its rate (m/s, rad/s) or None without measured
+    velocities; e_perp, e_par (3,) the horizontal unit vectors; hang (u, w, θ) of
+    :func:`static_hang`.
+    """
+
+    s: np.ndarray
+    s_dot: np.ndarray | None
+    e_perp: np.ndarray
+    e_par: np.ndarray
+    hang: tuple[float, float, float]
+
+
+def sway_offset(
+    q: np.ndarray,
+    bar_ends: np.ndarray,
+    geom: Geometry,
+    form: Formation | None = None,
+    bar_end_velocities: np.ndarray | None = None,
+    q_dot: np.ndarray | None = None,
+) -> SwayOffset:
+    """Offset of the measured bar from its static hang under the suspension.
+
+    The static hang (:func:`static_hang`) is the equilibrium of the bar on its cables below the
+    attachment points p_i = ξ_i − a ẑ, in their vertical plane: no lateral offset, yaw γ2, and
+    the centre and pitch of the planar linkage. Every oscillation of the suspended bar relative
+    to its suspension shows in this offset: the lateral pendulum (≈ h sin α along e⊥), the
+    longitudinal swing (e∥), the vertical bounce on the elastic cables (ẑ; its static part, the
+    cables' stretch, is a constant), the torsional swing about the vertical (yaw) and the
+    pitching of the bar (anti-phase bounce).
+
+    Inputs: q (8,) [m, rad]; bar_ends (2, 3) m (measured, world ENU); geom; form
+    (:func:`formation` at q, optional); bar_end_velocities (2, 3) m/s and q_dot (8,) [m/s,
+    rad/s] (both needed for the rate). The rate is the measured bar's rate minus that of the
+    model bar of eqs. (4)–(5) at α = 0 (J_ℓ q̇, γ̇2, γ̇1): the static hang's own rate, which
+    differs from it only through the slow change of the hang's shape with d and γ1, is not
+    differentiated. Returns :class:`SwayOffset`.
+    """
+    f = form if form is not None else formation(q)
+    e = np.asarray(bar_ends, float).reshape(2, 3)
+    lam = geom.lam
+    a1 = np.array([q[0], q[1], q[2] - geom.attach_offset])
+    s2, c2 = math.sin(f.gamma2), math.cos(f.gamma2)
+    e_perp = np.array([s2, -c2, 0.0])
+    e_par = np.array([c2, s2, 0.0])
+    D = math.hypot(q[4] - q[0], q[5] - q[1])
+    H = q[6] - q[2]
+    hang = static_hang(D, H, geom.cable_length, geom.bar_length, lam)
+    r = (1.0 - lam) * e[0] + lam * e[1] - a1
+    Db = e[1] - e[0]
+    nb2 = float(Db @ Db)
+    nb = math.sqrt(max(nb2, EPS_DIST**2))
+    rho2 = max(Db[0] * Db[0] + Db[1] * Db[1], EPS_DIST**2)
+    yaw = math.atan2(Db[1], Db[0])
+    pitch = math.asin(max(-1.0, min(1.0, Db[2] / nb)))
+    s = np.array([r @ e_perp, r @ e_par - hang[0], r[2] - hang[1], wrap_2pi(yaw - f.gamma2), pitch - hang[2]])
+    s_dot = None
+    if bar_end_velocities is not None and q_dot is not None:
+        ev = np.asarray(bar_end_velocities, float).reshape(2, 3)
+        qd = np.asarray(q_dot, float).reshape(8)
+        model = bar_model(q, 0.0, 0.0, geom, "exact", f)
+        g2_dot = float(f.J_gamma2 @ qd)
+        g1_dot = float(f.J_gamma1 @ qd)
+        rd = (1.0 - lam) * ev[0] + lam * ev[1] - model.J_l @ qd  # relative to the model bar
+        rm = (1.0 - lam) * e[0] + lam * e[1] - model.xi_l
+        Dd = ev[1] - ev[0]
+        yaw_dot = (Db[0] * Dd[1] - Db[1] * Dd[0]) / rho2
+        pitch_dot = (Dd[2] * nb2 - Db[2] * float(Db @ Dd)) / (nb2 * math.sqrt(rho2))
+        # components in the rotating frame: ė⊥ = γ̇2 e∥, ė∥ = −γ̇2 e⊥
+        s_dot = np.array([
+            rd @ e_perp + g2_dot * (rm @ e_par),
+            rd @ e_par - g2_dot * (rm @ e_perp),
+            rd[2],
+            yaw_dot - g2_dot,
+            pitch_dot - g1_dot,
+        ])
+    return SwayOffset(s, s_dot, e_perp, e_par, hang)

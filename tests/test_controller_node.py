@@ -189,3 +189,29 @@ def test_node_lost_enters_failsafe():
     assert out["controller/status"].stage == "failsafe"
     assert out["ugv/2/cmd_vel"].velocity == [0.0, 0.0]
     assert node.status()["stage"] == "failsafe"
+
+
+def test_node_feeds_measured_velocities_to_the_sway_lead():
+    """The anti-sway lead (controller.sway_lead) uses the rates of the measured bar (payload/state
+    bar_end_velocities) relative to the suspension (uav/i/state velocities): the node passes both;
+    a bar moving with its suspension has no offset rate, and without the lead the rates are unused."""
+    hover = {"kind": "line", "center": [12.0, 0.0, 14.0], "drift": [0, 0, 0]}
+    q, _ = paper_initial_state()
+    bs = HangingBar().step(q, np.zeros(8), 0.0, np.zeros(3), None)
+
+    def cmd(lead, v_bar, v_uav):
+        sc = from_dict({"controller": {"trajectory": hover, "sway_damping": [1.0] * 5, "sway_lead": lead}})
+        node = ControllerNode("controller", sc, {})
+        node.initial()
+        ps = _payload(0.0, 0, bs)
+        ps.bar_end_velocities = [list(v_bar), list(v_bar)]
+        inputs = {"uav/1/state": _uav(0.0, 0, q, 1, v_uav), "uav/2/state": _uav(0.0, 0, q, 2, v_uav), "payload/state": ps}
+        node.t_out, node.k_out = DT, 1
+        out = node.step(0.0, DT, inputs)
+        return np.array([*out["uav/1/cmd_vel"].velocity, *out["uav/2/cmd_vel"].velocity])
+
+    v = (0.3, -0.2, 0.1)
+    base = cmd(0.8, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    assert np.abs(cmd(0.8, v, (0.0, 0.0, 0.0)) - base).max() > 0.05  # the bar moves relative to the UAVs
+    assert np.allclose(cmd(0.8, v, v), base, atol=1e-9)  # bar and UAVs translate together
+    assert np.allclose(cmd(0.0, v, (0.0, 0.0, 0.0)), cmd(0.0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)), atol=1e-12)
