@@ -20,9 +20,12 @@ from __future__ import annotations
 
 import heapq
 import json
+import math
+import struct
 import threading
 from pathlib import Path
 
+from mcap.records import MessageIndex
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, Writer
 
@@ -40,6 +43,64 @@ def _schema_for(topic: str) -> tuple[str, dict]:
     return messages.schema_name(typ), messages.json_schema(typ)
 
 
+#: MCAP Message record header: opcode 0x05, record length, channel id, sequence, log time,
+#: publish time (then the data)
+_MSG_HEAD = struct.Struct("<BQHIQQ")
+
+
+class FastMessages:
+    """``Writer.add_message`` of mcap-python (chunked writer) without building a ``Message``
+    record object per message: appends the same record bytes to the open chunk and updates the
+    same statistics, chunk bounds and message index, so the file is byte for byte the one
+    ``add_message`` writes. Uses the writer's internals; :meth:`available` says whether they
+    are the expected ones (else the recorder keeps ``add_message``)."""
+
+    def __init__(self, w: Writer):
+        self.w = w
+        self.stats = w._Writer__statistics
+        self.cb = w._Writer__chunk_builder
+        self.chunk_size = w._Writer__chunk_size
+        self.finish_chunk = w._Writer__maybe_finalize_chunk
+
+    @staticmethod
+    def available(w: Writer) -> bool:
+        try:
+            cb = w._Writer__chunk_builder
+            st = w._Writer__statistics
+            ok = (cb is not None and hasattr(cb.record_writer, "_buffer") and isinstance(cb.message_indices, dict)
+                  and hasattr(cb, "num_messages") and hasattr(st, "channel_message_counts")
+                  and isinstance(w._Writer__chunk_size, int) and callable(w._Writer__maybe_finalize_chunk))
+        except AttributeError:
+            return False
+        return bool(ok)
+
+    def add(self, channel_id: int, t: int, data: bytes, sequence: int) -> None:
+        st = self.stats
+        if st.message_count == 0:
+            st.message_start_time = t
+        else:
+            st.message_start_time = min(t, st.message_start_time)
+        st.message_end_time = max(t, st.message_end_time)
+        st.channel_message_counts[channel_id] += 1
+        st.message_count += 1
+        cb = self.cb
+        if cb.num_messages == 0:
+            cb.message_start_time = t
+        else:
+            cb.message_start_time = min(cb.message_start_time, t)
+        cb.message_end_time = max(cb.message_end_time, t)
+        idx = cb.message_indices.get(channel_id)
+        if idx is None:
+            idx = cb.message_indices[channel_id] = MessageIndex(channel_id=channel_id, records=[])
+        buf = cb.record_writer._buffer
+        idx.records.append((t, buf.tell()))
+        cb.num_messages += 1
+        buf.write(_MSG_HEAD.pack(5, 22 + len(data), channel_id, sequence, t, t))
+        buf.write(data)
+        if buf.tell() > self.chunk_size:
+            self.finish_chunk()
+
+
 class Recorder:
     """Writes a run to MCAP. ``put`` may be called from any thread."""
 
@@ -50,6 +111,7 @@ class Recorder:
         self.f = open(self.path, "wb")  # noqa: SIM115 - closed in close()
         self.w = Writer(self.f, compression=CompressionType.ZSTD, chunk_size=chunk_size)
         self.w.start(profile="", library=f"barlift {meta.version}")
+        self._fast = FastMessages(self.w) if FastMessages.available(self.w) else None
         self.schemas: dict[str, int] = {}
         self.channels: dict[str, int] = {}
         self.seq: dict[str, int] = {}
@@ -58,6 +120,13 @@ class Recorder:
         # periodic topics recorded -> latest stamp delivered (for the reorder watermark)
         self.latest: dict[str, int] = {tp: -1 for tp in plan.record}
         self.finished_topics: set[str] = set()
+        # the watermark min(latest over unfinished topics), kept incrementally: its value and
+        # how many unfinished topics sit at it (recomputed only when that count drops to 0)
+        self._wm = -1
+        self._wm_count = 0
+        self._recompute_watermark()
+        # topic -> what `wants` needs (see _want_entry), built on first use
+        self._want: dict[str, object] = {}
         self.closed = False
         self.count = 0
         #: latest decoded controller/status (for progress display)
@@ -83,14 +152,21 @@ class Recorder:
         if topic == "controller/status":
             self.last_status = msg
         cid = self._channel(topic)
+        fast = self._fast
         for m in msg if isinstance(msg, list) else (msg,):
             seq = self.seq.get(topic, 0)
             self.seq[topic] = seq + 1
-            self.w.add_message(cid, log_time=t_ns, publish_time=t_ns, data=codec.to_json(m), sequence=seq)
+            if fast is not None:
+                fast.add(cid, t_ns, codec.to_json(m), seq)
+            else:
+                self.w.add_message(cid, log_time=t_ns, publish_time=t_ns, data=codec.to_json(m), sequence=seq)
             self.count += 1
 
     # -- input -----------------------------------------------------------------------------
-    def wants(self, topic: str, stamp: int | None) -> bool:
+    def _want_entry(self, topic: str):
+        """What :meth:`wants` needs for ``topic``: False (never), True (always), or, for a
+        recorded periodic topic, (L, pp, rp, table): producer period pp, record period rp and the
+        residue table of :func:`needed` over [0, L), L = lcm(pp, rp), in steps of pp."""
         if topic.startswith("_"):
             return False
         if topic.startswith("node/") or topic == "run/events":
@@ -99,9 +175,23 @@ class Recorder:
         if rp is None:
             # sporadic topics are recorded; produced topics only if selected for recording
             return topic not in self.plan.producers
+        pp = self.plan.producers[topic][1]
+        L = math.lcm(pp, rp)
+        tbl = tuple(needed(k * pp, pp, rp) for k in range(L // pp)) if L // pp <= 1 << 16 else None
+        return L, pp, rp, tbl
+
+    def wants(self, topic: str, stamp: int | None) -> bool:
+        e = self._want.get(topic)
+        if e is None:
+            e = self._want[topic] = self._want_entry(topic)
+        if e is True or e is False:
+            return e
         if stamp is None:
             return True
-        return needed(stamp, self.plan.producers[topic][1], rp)
+        L, pp, rp, tbl = e
+        if tbl is not None and stamp % pp == 0:
+            return tbl[(stamp % L) // pp]
+        return needed(stamp, pp, rp)
 
     def put(self, topic: str, stamp: int | None, data: bytes) -> None:
         """A sample arrived (bus bytes)."""
@@ -122,28 +212,49 @@ class Recorder:
                     pass
                 return
             heapq.heappush(self.heap, (stamp, topic, data))
-            if topic in self.latest and stamp > self.latest[topic]:
-                self.latest[topic] = stamp
-            self._flush(self._watermark())
+            latest = self.latest
+            old = latest.get(topic)
+            if old is not None and stamp > old:
+                latest[topic] = stamp
+                if old == self._wm and topic not in self.finished_topics:
+                    self._wm_count -= 1
+                    if self._wm_count <= 0:
+                        self._recompute_watermark()
+            wm = self._wm if self._wm is not None else self.plan.end
+            if self.heap[0][0] <= wm:
+                self._flush(wm)
 
     def producer_done(self, topics) -> None:
         """Producers of these topics finished: they no longer hold the watermark back."""
         with self.lock:
             self.finished_topics |= set(topics)
+            self._recompute_watermark()
+
+    def _recompute_watermark(self) -> None:
+        vals = [s for tp, s in self.latest.items() if tp not in self.finished_topics]
+        if vals:
+            self._wm = min(vals)
+            self._wm_count = vals.count(self._wm)
+        else:  # no unfinished topic holds it back: the run's end (which may still move)
+            self._wm = None
+            self._wm_count = 0
 
     def _watermark(self) -> int:
-        vals = [s for tp, s in self.latest.items() if tp not in self.finished_topics]
-        return min(vals) if vals else self.plan.end
+        return self._wm if self._wm is not None else self.plan.end
 
     def _flush(self, upto: int) -> None:
         heap = self.heap
         end = self.plan.end
+        tick = self.plan.tick
+        last, t_ns = None, 0
         while heap and heap[0][0] <= upto:
             stamp, topic, data = heapq.heappop(heap)
             if stamp > end:
                 continue
+            if stamp != last:
+                last, t_ns = stamp, int(round(stamp * tick * 1e9))
             try:
-                self._write(topic, int(round(stamp * self.plan.tick * 1e9)), data)
+                self._write(topic, t_ns, data)
             except codec.DecodeError:
                 pass
 

@@ -125,9 +125,11 @@ def cylinder(position, size, color, q_wxyz=(1.0, 0.0, 0.0, 0.0)) -> dict:
 
 
 def line_strip(points, color, thickness: float = 0.03) -> dict:
-    """``foxglove.LinePrimitive`` of type LINE_STRIP (0) through ``points`` (world, m)."""
+    """``foxglove.LinePrimitive`` of type LINE_STRIP (0) through ``points`` (world, m; a point may
+    also be given as its ``foxglove.Point3`` dict, e.g. one converted once and kept)."""
     return {"type": 0, "pose": IDENTITY_POSE, "thickness": float(thickness), "scale_invariant": False,
-            "points": [_vec3(p) for p in points], "color": _color(color), "colors": [], "indices": []}
+            "points": [p if isinstance(p, dict) else _vec3(p) for p in points], "color": _color(color), "colors": [],
+            "indices": []}
 
 
 def text(position, label: str, color="text", font_size: float = 0.4) -> dict:
@@ -325,8 +327,8 @@ class VizNode(Node):
         self.inputs.update({f"ugv/{j}/state": UgvState for j in self.ugv_ids})
         self.inputs.update({"env/obstacles": EnvObstacles, "controller/status": ControllerStatus})
         self.outputs = {"viz/scene": dict, "viz/tf": dict}
-        self._ref: list[list[float]] = []
-        self._trail: list[list[float]] = []
+        self._ref: list[dict] = []  # reference / bar-centre history, as Point3 dicts
+        self._trail: list[dict] = []
         self._next_trail = 0.0
 
     def _initial_uavs(self) -> dict:
@@ -368,10 +370,11 @@ class VizNode(Node):
             status = f"t={st.t:.1f} s  {st.stage}  V={st.V:.3f}  d={st.d:.2f} m  rho={st.rho:.2f}"
         if to + 1e-9 >= self._next_trail:
             self._next_trail = to + self.trail_period
+            # kept as their Point3 dicts: converted once, not at every step
             if st is not None:
-                self._ref.append(list(st.reference))
+                self._ref.append(_vec3(st.reference))
             if ps is not None:
-                self._trail.append(list(ps.bar_center))
+                self._trail.append(_vec3(ps.bar_center))
             del self._ref[: max(0, len(self._ref) - self.trail_max)]
             del self._trail[: max(0, len(self._trail) - self.trail_max)]
         ref = list(self._ref)

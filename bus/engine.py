@@ -77,6 +77,8 @@ class Plan:
     consumers: dict[str, list[tuple[str, int]]] = field(default_factory=dict)
     #: topic -> recorder period in ticks (the recorder is a consumer of every topic it records)
     record: dict[str, int] = field(default_factory=dict)
+    #: topic -> (L, pp, table) residue table of :meth:`topic_needed` (built on first use)
+    _need: dict = field(default_factory=dict, repr=False, compare=False)
 
     @classmethod
     def build(cls, nodes: dict[str, Node], periods: dict[str, float], tick: float, duration: float) -> Plan:
@@ -107,6 +109,7 @@ class Plan:
         from fnmatch import fnmatch
 
         self.record = {}
+        self._need = {}
         for topic, (_, pp) in self.producers.items():
             if any(fnmatch(topic, g) for g in exclude):
                 continue
@@ -116,11 +119,35 @@ class Plan:
                     sec = v
             self.record[topic] = max(pp, int(round(sec / self.tick)) if sec > 0 else pp)
 
-    def topic_needed(self, topic: str, s: int) -> bool:
+    def _topic_needed(self, topic: str, s: int) -> bool:
         pp = self.producers[topic][1]
         if topic in self.record and needed(s, pp, self.record[topic]):
             return True
         return any(needed(s, pp, pc) for _, pc in self.consumers.get(topic, ()))
+
+    def _need_table(self, topic: str):
+        """Residue table of :meth:`topic_needed`: whether stamp s (a multiple of the producer
+        period pp) is needed depends only on s mod L, L = lcm(pp, every consumer period, the
+        recorder period), so it is tabulated once over [0, L) in steps of pp."""
+        pp = self.producers[topic][1]
+        pcs = {pc for _, pc in self.consumers.get(topic, ())}
+        if topic in self.record:
+            pcs.add(self.record[topic])
+        L = math.lcm(pp, *pcs)
+        if L // pp > 1 << 16:
+            return None
+        return L, pp, tuple(self._topic_needed(topic, k * pp) for k in range(L // pp))
+
+    def topic_needed(self, topic: str, s: int) -> bool:
+        """Will some consumer (or the recorder) ever use the sample of ``topic`` stamped ``s``?"""
+        e = self._need.get(topic, False)
+        if e is False:
+            e = self._need[topic] = self._need_table(topic)
+        if e is not None:
+            L, pp, tbl = e
+            if s % pp == 0:
+                return tbl[(s % L) // pp]
+        return self._topic_needed(topic, s)
 
 
 class Transport:
@@ -151,7 +178,12 @@ class LocalTransport(Transport):
 
 
 class Runner:
-    """One node inside a :class:`ProcessEngine`."""
+    """One node inside a :class:`ProcessEngine`.
+
+    Lockstep bookkeeping: ``need[topic]`` is the stamp of each input the next step takes
+    (:func:`stamp_for` of the current ``t``) and ``nmiss`` how many of them have not arrived;
+    :meth:`ProcessEngine.deliver` decrements it, :meth:`prune` (after each step) recounts it, so
+    the scheduler tests readiness in O(1)."""
 
     def __init__(self, node: Node, plan: Plan, engine: ProcessEngine):
         self.node = node
@@ -174,6 +206,15 @@ class Runner:
         self.misses = 0
         self.age_max: dict[str, float] = {}
         node.mode = engine.mode
+        # precomputed port lists (hot path)
+        self._ins = [(tp, pp, self.buf[tp]) for tp, pp in self.in_periods.items() if pp is not None]
+        self._gather = [(tp, None if pp is None else self.buf[tp]) for tp, pp in self.in_periods.items()]
+        self._outs = [(tp, self.spec.topic_period(tp)) for tp in self.spec.outputs]
+        self._spor = frozenset(tp for tp in self.spec.sporadic if tp != "run/events")
+        self.need: dict[str, int] = {}
+        self.nmiss = 0
+        self._prunes = 0
+        self._recount()
 
     # -- lockstep ------------------------------------------------------------------------
     def wants(self, topic: str, s: int) -> bool:
@@ -182,36 +223,49 @@ class Runner:
             return False
         if self.engine.mode == "realtime":
             return True
-        return needed(s, pp, self.P) and s >= stamp_for(self.t, pp)
+        P = self.P
+        return -(-s // P) * P < s + pp and s >= (self.t // pp) * pp
+
+    def _recount(self) -> None:
+        t, need, n = self.t, self.need, 0
+        for tp, pp, b in self._ins:
+            s = (t // pp) * pp
+            need[tp] = s
+            if s not in b:
+                n += 1
+        self.nmiss = n
 
     def missing(self) -> list[tuple[str, int]]:
         """Inputs (topic, stamp) the next lockstep step still waits for."""
-        return [
-            (tp, stamp_for(self.t, pp))
-            for tp, pp in self.in_periods.items()
-            if pp is not None and stamp_for(self.t, pp) not in self.buf[tp]
-        ]
+        return [(tp, stamp_for(self.t, pp)) for tp, pp, b in self._ins if stamp_for(self.t, pp) not in b]
 
     def ready(self) -> bool:
-        for tp, pp in self.in_periods.items():
-            if pp is not None and stamp_for(self.t, pp) not in self.buf[tp]:
-                return False
-        return True
+        return self.nmiss == 0
 
     def gather_lockstep(self) -> dict:
-        inputs = {}
-        for tp, pp in self.in_periods.items():
-            inputs[tp] = None if pp is None else self.buf[tp][stamp_for(self.t, pp)]
-        return inputs
+        need = self.need
+        return {tp: None if b is None else b[need[tp]] for tp, b in self._gather}
 
     def prune(self) -> None:
-        for tp, pp in self.in_periods.items():
-            if pp is None:
-                continue
-            keep = stamp_for(self.t, pp)
-            b = self.buf[tp]
-            for s in [s for s in b if s < keep]:
-                del b[s]
+        """Drop the samples no later step can use and recount what the next step waits for.
+
+        The samples kept are stamped >= the stamp the last step used (``need`` before this
+        call), multiples of the producer period: those below the new ``need`` are popped by
+        stamp, in O(1) per step however many later samples a producer that runs ahead (one
+        with no inputs, multi-process) has already delivered."""
+        t, need = self.t, self.need
+        self._prunes += 1
+        sweep = not self._prunes & 4095  # now and then: stray stamps off the grid (foreign publishers)
+        for tp, pp, b in self._ins:
+            keep = (t // pp) * pp
+            old = need.get(tp, keep)
+            if old < keep and b:
+                for s in range(old, keep, pp):
+                    b.pop(s, None)
+            if sweep and b:
+                for s in [s for s in b if s < keep]:
+                    del b[s]
+        self._recount()
 
     # -- realtime ------------------------------------------------------------------------
     def gather_realtime(self) -> dict:
@@ -230,18 +284,25 @@ class Runner:
     # -- stepping ------------------------------------------------------------------------
     def _publish(self, outs: dict, stamp: int) -> None:
         eng = self.engine
-        for ev in self.node.take_events():
+        node = self.node
+        for ev in node.take_events():
             eng.publish_event(ev, stamp)
-        for topic in self.spec.outputs:
-            po = self.spec.topic_period(topic)
+        publish = eng.transport.publish
+        realtime = eng.mode == "realtime"
+        topic_needed = self.plan.topic_needed
+        for topic, po in self._outs:
             if stamp % po:
                 continue
-            if topic not in outs:
-                raise RuntimeError(f"node {self.node.name} did not produce its output {topic} at t = {stamp * self.plan.tick}")
-            eng.transport.publish(topic, stamp, outs[topic], True) if eng.publish_wanted(topic, stamp) else None
-        for topic, msg in outs.items():
-            if topic in self.spec.sporadic and topic != "run/events":
-                eng.transport.publish(topic, stamp, msg, False)
+            msg = outs.get(topic)
+            if msg is None and topic not in outs:
+                raise RuntimeError(f"node {node.name} did not produce its output {topic} at t = {stamp * self.plan.tick}")
+            if realtime or topic_needed(topic, stamp):
+                publish(topic, stamp, msg, True)
+        spor = self._spor
+        if spor:
+            for topic, msg in outs.items():
+                if topic in spor:
+                    publish(topic, stamp, msg, False)
 
     def start(self) -> None:
         n = self.node
@@ -254,18 +315,21 @@ class Runner:
 
     def step(self, inputs: dict) -> None:
         n = self.node
-        t_next = self.t + self.P
-        n.t_out = t_next * self.plan.tick
-        n.k_out = t_next // self.P
+        P = self.P
+        tick = self.plan.tick
+        t_next = self.t + P
+        n.t_out = t_next * tick
+        n.k_out = t_next // P
         w0 = time.perf_counter()
-        outs = n.step(self.t * self.plan.tick, self.P * self.plan.tick, inputs)
+        outs = n.step(self.t * tick, P * tick, inputs)
         w = time.perf_counter() - w0
         self.wall_total += w
-        self.wall_max = max(self.wall_max, w)
+        if w > self.wall_max:
+            self.wall_max = w
         self.steps += 1
         self.t = t_next
         self._publish(outs, t_next)
-        if self.t + self.P > self.end:
+        if t_next + P > self.end:
             self.done = True
 
     def status(self) -> NodeStatus:
@@ -334,14 +398,19 @@ class ProcessEngine:
             if stamp is None:
                 stamp = int(round(msg.t / self.plan.tick))
                 wanting = [r for r in wanting if r.wants(topic, stamp)]
-            for r in wanting:
-                if self.mode == "realtime":
+            if self.mode == "realtime":
+                for r in wanting:
                     old = r.latest.get(topic)
                     if old is None or msg.t >= old.t:
                         r.latest[topic] = msg
-                else:
-                    r.buf[topic][stamp] = msg
-            self.cond.notify_all()
+            else:
+                for r in wanting:
+                    b = r.buf[topic]
+                    if stamp not in b and r.need.get(topic) == stamp:
+                        r.nmiss -= 1
+                    b[stamp] = msg
+            if self.cond._waiters:  # nobody waits in-process (single thread) or on a polling transport
+                self.cond.notify_all()
 
     def _deliver_event(self, data: bytes) -> None:
         try:
@@ -379,6 +448,8 @@ class ProcessEngine:
             if self.abort_reason is None:
                 self.abort_reason = reason
             self.cond.notify_all()
+        if getattr(self.transport, "polls", False):
+            self.transport.wake()
 
     def node_lost(self, name: str) -> None:
         """Another node's liveliness was lost."""
@@ -393,6 +464,9 @@ class ProcessEngine:
         for r in self.runners:
             st = r.status()
             self.transport.publish(f"node/{r.node.name}/status", r.t, st, False)
+        flush = getattr(self.transport, "flush", None)
+        if flush is not None:  # buffered samples (the Zenoh transport's recorder batches)
+            flush()
 
     def progress(self) -> float:
         """Sim time (s) reached by the slowest unfinished node of this process."""
@@ -432,20 +506,25 @@ class ProcessEngine:
     def _run_lockstep(self, on_progress) -> None:
         next_status = time.monotonic() + self.status_interval
         runners = self.runners
+        # a transport that polls (Zenoh inboxes) is read by this thread when no node can step
+        polls = getattr(self.transport, "polls", False)
         while True:
             self._check_abort()
             with self.cond:
                 best = None
                 for r in runners:
-                    if not r.done and r.ready() and (best is None or r.t < best.t):
+                    if not r.nmiss and not r.done and (best is None or r.t < best.t):
                         best = r
                 if best is None:
                     if all(r.done for r in runners):
                         break
-                    self.cond.wait(0.05)
+                    if not polls:
+                        self.cond.wait(0.05)
                     inputs = None
                 else:
                     inputs = best.gather_lockstep()
+            if best is None and polls:
+                self.transport.poll(0.05)
             if best is not None:
                 if self.rt_factor > 0:
                     due = self.t0_wall + best.t * self.plan.tick / self.rt_factor

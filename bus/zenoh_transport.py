@@ -4,10 +4,22 @@ Keys: data ``barlift/<run>/<topic>``; control ``barlift/<run>/_ctl/<what>``; liv
 ``barlift/<run>/_alive/<node>``. Each sample carries its stamp (base ticks, 8 bytes) as the
 Zenoh attachment, so a receiver drops samples no local node needs without decoding them.
 Samples published by this process reach its own nodes in memory (subscribers accept remote
-samples only), so a topic costs one Zenoh hop per consuming process and nothing locally. A
-periodic sample goes on its data key only if a node of another process uses its stamp, and on
-``_rec/<topic>`` only if the recorder (in the launcher's process) records it: the recorder never
-receives the 1 kHz samples it decimates away, and no process is flooded with stamps it drops.
+samples only), so a topic costs one Zenoh hop per consuming process and nothing locally.
+
+Lockstep routing. A periodic sample goes to ``_in/<node>/<topic>`` of each node of another
+process that uses its stamp (the needed-stamp rule, tabulated per topic over the LCM of the
+periods): no process receives a stamp it would drop. A process reads its nodes' inboxes
+itself: its engine thread blocks on one Zenoh FIFO channel (``_in/<node>/**``, GIL released)
+when no local node can step, so a sample costs no Python callback thread and no GIL hand-over
+while a node computes (a process hosting several nodes collects their inboxes through
+callbacks into one queue). The data keys ``<topic>`` stay open for foreign publishers (tools,
+replay, tests): every node listens to its inputs there too. Realtime runs use the data keys
+throughout (every sample to every consumer, each keeps the latest).
+
+Recording (both modes). The samples the recorder (in the launcher's process) records go to it
+in batches on ``_rec/_batch/<node>`` (msgpack list of [topic, stamp, bytes], sent every 64
+samples, with each status, i.e. every 0.5 s, and at the end): the recorder never receives the
+samples it decimates away, and a recorded sample costs no Zenoh message of its own.
 
 Start barrier (:class:`Barrier`): every process repeats ``_ctl/hello/<proc>`` with the list of
 processes it has heard from. Hearing A's hello proves A's session knows this session's
@@ -18,6 +30,8 @@ data route exists and no t = 0 sample can be lost.
 
 from __future__ import annotations
 
+import math
+import queue
 import threading
 import time
 
@@ -29,6 +43,7 @@ from .engine import Transport, needed
 from .session import key
 
 _JSON = msgspec.json
+_MSGPACK = msgspec.msgpack.Encoder()
 
 
 class ZenohTransport(Transport):
@@ -45,9 +60,22 @@ class ZenohTransport(Transport):
         #: callable(topic) -> bool: does any other process need this topic (None: always)
         self.remote_needed = remote_needed
         #: the recorder runs in another process (the launcher's): recorded samples also go to
-        #: ``_rec/<topic>`` so that the recorder receives only what it records
+        #: it, batched on ``_rec/_batch/<node>`` (see the module docstring)
         self.recorder_remote = recorder_remote
         self._local: set[str] = set()
+        #: lockstep: the engine reads the inbox itself (:meth:`poll`) instead of waiting
+        self.polls = False
+        self.lockstep = True
+        self._fan: dict[str, tuple] = {}  # topic -> (L, pp, table of (inbox publishers, recorded?))
+        self._in_pubs: dict[tuple[str, str], zenoh.Publisher] = {}
+        self._inbox = None
+        self._queue: queue.SimpleQueue | None = None
+        self._in_prefixes: list[str] = []
+        self._closed = threading.Event()
+        self._waker: threading.Thread | None = None
+        self._batch: list = []  # recorded samples not yet sent: [topic, stamp, bytes]
+        self._batch_pub = None
+        self._batch_lock = threading.Lock()
         if shm:
             import zenoh.shm as zshm
 
@@ -56,6 +84,7 @@ class ZenohTransport(Transport):
 
     def attach(self, engine) -> None:
         super().attach(engine)
+        self.lockstep = engine.mode != "realtime"
         topics = set(engine.by_topic) | {"run/events"}
         for tp in sorted(topics):
             self.subs.append(
@@ -64,11 +93,136 @@ class ZenohTransport(Transport):
                 )
             )
         self._local = {r.node.name for r in engine.runners}
+        if engine.runners and self.recorder_remote:
+            self._batch_pub = self.session.declare_publisher(
+                key(self.run_id, f"_rec/_batch/{sorted(self._local)[0]}"),
+                encoding=zenoh.Encoding.APPLICATION_OCTET_STREAM, congestion_control=zenoh.CongestionControl.BLOCK,
+                priority=zenoh.Priority.DATA_HIGH)
+        if self.lockstep and engine.runners:
+            names = sorted(self._local)
+            self._in_prefixes = sorted((key(self.run_id, f"_in/{n}/") for n in names), key=len, reverse=True)
+            if len(names) == 1:
+                # origin ANY: the wake-up samples of this process reach it too
+                self._inbox = self.session.declare_subscriber(
+                    key(self.run_id, f"_in/{names[0]}/**"), zenoh.handlers.FifoChannel(1 << 20))
+            else:
+                self._queue = queue.SimpleQueue()
+                for n in names:
+                    self.subs.append(self.session.declare_subscriber(key(self.run_id, f"_in/{n}/**"), self._queue.put))
+            self._wake_key = key(self.run_id, f"_in/{names[0]}/_wake")
+            self.polls = True
+            self._waker = threading.Thread(target=self._wake_loop, name="barlift-wake", daemon=True)
+            self._waker.start()
         outs = set()
         for r in engine.runners:
             outs |= set(r.spec.outputs) | set(r.spec.sporadic) | {f"node/{r.node.name}/status"}
         for tp in sorted(outs):
             self.declare_publisher(tp)
+        if self.lockstep:
+            for r in engine.runners:
+                for tp in r.spec.outputs:
+                    self._fan[tp] = self._fan_table(tp)
+
+    # -- lockstep inbox ----------------------------------------------------------------------
+    def _wake_loop(self) -> None:
+        # a blocked poll returns at least every 0.1 s (abort checks, signals, status)
+        while not self._closed.wait(0.1):
+            self.wake()
+
+    def wake(self) -> None:
+        """Make a blocked :meth:`poll` return (any thread)."""
+        try:
+            self.session.put(self._wake_key, b"")
+        except Exception:  # noqa: BLE001 - the session may be closing
+            pass
+
+    def poll(self, timeout: float) -> None:
+        """Block until inbox samples arrive (at most ~0.1 s), deliver them all to the engine."""
+        if self._queue is not None:
+            try:
+                smp = self._queue.get(timeout=timeout)
+            except queue.Empty:
+                return
+            self._take(smp)
+            while True:
+                try:
+                    smp = self._queue.get_nowait()
+                except queue.Empty:
+                    return
+                self._take(smp)
+        inbox = self._inbox
+        self._take(inbox.recv())
+        while (smp := inbox.try_recv()) is not None:
+            self._take(smp)
+
+    def _take(self, smp) -> None:
+        try:
+            k = str(smp.key_expr)
+            for pre in self._in_prefixes:  # "barlift/<run>/_in/<node>/" of each local node
+                if k.startswith(pre):
+                    topic = k[len(pre):]
+                    break
+            else:
+                return
+            if topic == "_wake":
+                return
+            self.engine.deliver(topic, codec.unpack_stamp(smp.attachment), smp.payload.to_bytes())
+        except Exception:  # noqa: BLE001 - a bad sample must never stop the engine
+            pass
+
+    def _in_pub(self, node: str, topic: str):
+        pub = self._in_pubs.get((node, topic))
+        if pub is None:
+            pub = self._in_pubs[(node, topic)] = self.session.declare_publisher(
+                key(self.run_id, f"_in/{node}/{topic}"),
+                encoding=zenoh.Encoding.APPLICATION_OCTET_STREAM,
+                congestion_control=zenoh.CongestionControl.BLOCK,
+                priority=zenoh.Priority.DATA_HIGH,
+                express=True,
+            )
+        return pub
+
+    # -- recorder batches ------------------------------------------------------------------
+    def _record(self, topic: str, stamp: int, data: bytes) -> None:
+        with self._batch_lock:
+            self._batch.append((topic, stamp, data))
+            full = len(self._batch) >= 64
+        if full:
+            self.flush()
+
+    def flush(self) -> None:
+        """Send the recorded samples not yet sent (called with each status and at the end)."""
+        with self._batch_lock:
+            batch, self._batch = self._batch, []
+        if batch and self._batch_pub is not None:
+            self._batch_pub.put(_MSGPACK.encode(batch))
+
+    def _recorded(self, topic: str, stamp: int) -> bool:
+        plan = self.engine.plan
+        rp = plan.record.get(topic)
+        return self.recorder_remote and rp is not None and needed(stamp, plan.producers[topic][1], rp)
+
+    def _fan_list(self, topic: str, stamp: int) -> tuple:
+        """Where a periodic sample of ``topic`` stamped ``stamp`` goes (lockstep): (the inbox
+        publishers of every node of another process that uses the stamp, recorded?)."""
+        plan = self.engine.plan
+        pp = plan.producers[topic][1]
+        out = [self._in_pub(n, topic) for n, pc in plan.consumers.get(topic, ())
+               if n not in self._local and needed(stamp, pp, pc)]
+        return tuple(out), self._recorded(topic, stamp)
+
+    def _fan_table(self, topic: str):
+        """(L, pp, table): :meth:`_fan_list` of every stamp s = k·pp over one period L of the
+        pattern (lcm of the producer, consumer and record periods)."""
+        plan = self.engine.plan
+        pp = plan.producers[topic][1]
+        pers = [pc for _, pc in plan.consumers.get(topic, ())]
+        if topic in plan.record:
+            pers.append(plan.record[topic])
+        L = math.lcm(pp, *pers)
+        if L // pp > 1 << 16:
+            return None
+        return L, pp, tuple(self._fan_list(topic, k * pp) for k in range(L // pp))
 
     def declare_publisher(self, topic: str):
         if topic not in self.pubs:
@@ -116,29 +270,38 @@ class ZenohTransport(Transport):
         if self.remote_needed is not None and not self.remote_needed(topic):
             return
         att = codec.pack_stamp(stamp)
+        if periodic and self.lockstep:
+            e = self._fan.get(topic)
+            if e is None:
+                e = self._fan[topic] = self._fan_table(topic)
+            if e is not None and stamp % e[1] == 0:
+                pubs, rec = e[2][(stamp % e[0]) // e[1]]
+            else:
+                pubs, rec = self._fan_list(topic, stamp)
+            for pub in pubs:
+                self._put(pub, data, att)
+            if rec:
+                self._record(topic, stamp, data)
+            return
         realtime = self.engine.mode == "realtime"
         if not periodic or realtime or self._remote_consumer_needs(topic, stamp):
             pub = self.pubs.get(topic) or self.declare_publisher(topic)
             self._put(pub, data, att)
-        if periodic and self.recorder_remote:
-            plan = self.engine.plan
-            rp = plan.record.get(topic)
-            if rp is not None and needed(stamp, plan.producers[topic][1], rp):
-                pub = self.rec_pubs.get(topic)
-                if pub is None:
-                    pub = self.rec_pubs[topic] = self.session.declare_publisher(
-                        key(self.run_id, f"_rec/{topic}"), encoding=zenoh.Encoding.APPLICATION_OCTET_STREAM,
-                        congestion_control=zenoh.CongestionControl.BLOCK, priority=zenoh.Priority.DATA_HIGH,
-                    )
-                self._put(pub, data, att)
+        if periodic and self._recorded(topic, stamp):
+            self._record(topic, stamp, data)
 
     def close(self) -> None:
-        for s in self.subs:
+        self.flush()
+        self._closed.set()
+        if self._waker is not None:
+            self._waker.join(1.0)
+        for s in self.subs + ([self._inbox] if self._inbox is not None else []):
             try:
                 s.undeclare()
             except Exception:  # noqa: BLE001
                 pass
-        for p in list(self.pubs.values()) + list(self.rec_pubs.values()):
+        pubs = list(self.pubs.values()) + list(self.rec_pubs.values()) + list(self._in_pubs.values())
+        for p in pubs + ([self._batch_pub] if self._batch_pub is not None else []):
             try:
                 p.undeclare()
             except Exception:  # noqa: BLE001

@@ -28,6 +28,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import msgspec
 import zenoh
 
 import barlift
@@ -91,6 +92,119 @@ class Progress:
     def close(self) -> None:
         if self.tty and not self.quiet:
             print(file=self.stream)
+
+
+class _ZygoteChild:
+    """A worker forked by the zygote (see :mod:`barlift.deploy.worker`), with the part of the
+    ``subprocess.Popen`` interface the launcher uses: ``pid``, ``returncode``, ``poll``,
+    ``wait``, ``terminate``, ``kill``."""
+
+    def __init__(self, zygote: _Zygote, proc: str):
+        self.zygote = zygote
+        self.proc = proc
+        self.pid: int | None = None
+        self.returncode: int | None = None
+        self._exited = threading.Event()
+
+    def _exit(self, rc: int) -> None:
+        self.returncode = rc
+        self._exited.set()
+
+    def poll(self) -> int | None:
+        if self.returncode is None and self.zygote.dead and self.pid is not None:
+            try:  # not our child: it can no longer be reaped once the zygote is gone
+                os.kill(self.pid, 0)
+            except ProcessLookupError:
+                self._exit(-signal.SIGTERM)
+        return self.returncode
+
+    def wait(self, timeout: float | None = None) -> int:
+        end = None if timeout is None else time.monotonic() + timeout
+        while not self._exited.wait(0.05):
+            if self.poll() is not None:
+                break
+            if end is not None and time.monotonic() > end:
+                raise subprocess.TimeoutExpired(f"worker {self.proc}", timeout)
+        return self.returncode
+
+    def _signal(self, sig: int) -> None:
+        if self.pid is not None and self.returncode is None:
+            try:
+                os.kill(self.pid, sig)
+            except ProcessLookupError:
+                pass
+
+    def terminate(self) -> None:
+        self._signal(signal.SIGTERM)
+
+    def kill(self) -> None:
+        self._signal(signal.SIGKILL)
+
+
+class _Zygote:
+    """The launcher's end of the worker zygote (``python -m barlift.deploy.worker --zygote``)."""
+
+    def __init__(self, plan_file: Path, log: Path):
+        from .worker import set_parent_death_signal
+
+        self.log = open(log, "wb")  # noqa: SIM115 - closed in close()
+        self.p = subprocess.Popen(
+            [sys.executable, "-m", "barlift.deploy.worker", "--zygote", str(plan_file)],
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self.log, preexec_fn=set_parent_death_signal,
+        )
+        self.children: dict[str, _ZygoteChild] = {}
+        self.by_pid: dict[int, _ZygoteChild] = {}
+        self.dead = False
+        self.lock = threading.Condition()
+        self.reader = threading.Thread(target=self._read, name="barlift-zygote", daemon=True)
+        self.reader.start()
+
+    def _read(self) -> None:
+        for raw in self.p.stdout:
+            parts = raw.decode(errors="replace").split()
+            with self.lock:
+                if len(parts) == 3 and parts[0] == "pid" and parts[1] in self.children:
+                    c = self.children[parts[1]]
+                    c.pid = int(parts[2])
+                    self.by_pid[c.pid] = c
+                elif len(parts) == 3 and parts[0] == "exit" and int(parts[1]) in self.by_pid:
+                    self.by_pid[int(parts[1])]._exit(int(parts[2]))
+                self.lock.notify_all()
+        with self.lock:
+            self.dead = True
+            self.lock.notify_all()
+
+    def spawn(self, proc: str, log: Path) -> _ZygoteChild:
+        c = _ZygoteChild(self, proc)
+        with self.lock:
+            self.children[proc] = c
+        self.p.stdin.write(f"{proc}\t{log}\n".encode())
+        self.p.stdin.flush()
+        return c
+
+    def wait_pids(self, timeout: float) -> bool:
+        """Wait until every spawned worker has its pid (False: the zygote died or timed out)."""
+        end = time.monotonic() + timeout
+        with self.lock:
+            while any(c.pid is None for c in self.children.values()):
+                if self.dead or time.monotonic() > end:
+                    return False
+                self.lock.wait(0.05)
+        return True
+
+    def close(self) -> None:
+        """Stdin closed: the zygote stops its remaining workers and exits."""
+        try:
+            self.p.stdin.close()
+        except OSError:
+            pass
+        try:
+            self.p.wait(5.0)
+        except subprocess.TimeoutExpired:
+            self.p.kill()
+            self.p.wait()
+        self.reader.join(1.0)
+        self.log.close()
 
 
 def _shm_segments() -> set[str]:
@@ -248,6 +362,14 @@ class Launcher:
 
         def on_data(sample: zenoh.Sample) -> None:
             topic = str(sample.key_expr)[len(prefix):]
+            if topic.startswith("_rec/_batch/"):  # recorded samples of one process (see zenoh_transport)
+                if rec is not None:
+                    try:
+                        for tp, stamp, data in msgspec.msgpack.decode(sample.payload.to_bytes()):
+                            rec.put(tp, stamp, data)
+                    except Exception:  # noqa: BLE001 - never let a bad sample kill the Zenoh thread
+                        pass
+                return
             if topic.startswith("_rec/"):
                 topic = topic[len("_rec/"):]
             elif topic.startswith("_"):
@@ -349,19 +471,34 @@ class Launcher:
                              detected_at=detected)
 
         result: RunResult | None = None
+        zygote: _Zygote | None = None
         try:
-            for proc in self.procs:
-                if proc == LAUNCHER:
-                    continue
+            workers = [p for p in self.procs if p != LAUNCHER]
+            # one zygote imports and compiles once and forks the workers (BARLIFT_ZYGOTE=0: one
+            # fresh interpreter per worker)
+            if workers and os.environ.get("BARLIFT_ZYGOTE", "1") != "0":
+                zlog = Path(keep_logs or tmp.name) / "zygote.log"
+                zlog.parent.mkdir(parents=True, exist_ok=True)
+                zygote = _Zygote(plan_file, zlog)
+            for proc in workers:
                 log = Path(keep_logs or tmp.name) / f"{proc}.log"
                 log.parent.mkdir(parents=True, exist_ok=True)
                 logs[proc] = log
+                if zygote is not None:
+                    zygote.spawn(proc, log)
+                    continue
                 env = dict(os.environ)
                 children[proc] = subprocess.Popen(
                     [sys.executable, "-m", "barlift.deploy.worker", str(plan_file), proc],
                     stdout=open(log, "wb"), stderr=subprocess.STDOUT, env=env,  # noqa: SIM115
                     preexec_fn=set_parent_death_signal,
                 )
+            if zygote is not None:
+                if not zygote.wait_pids(self.sc.deploy.start_timeout):
+                    lost.extend(n for p in workers for n in self.procs[p])
+                    zl = (Path(keep_logs or tmp.name) / "zygote.log").read_text(errors="replace")[-3000:]
+                    return fail(f"start failed: the worker zygote did not fork the workers\n{zl}")
+                children.update(zygote.children)
             if self.external and not self.quiet:
                 print(f"waiting for external nodes {self.external}: start each with\n"
                       f"  barlift node NAME SCENARIO --run-id {run_id} --connect {endpoint}", file=sys.stderr)
@@ -473,6 +610,8 @@ class Launcher:
                 except subprocess.TimeoutExpired:
                     c.kill()
                     c.wait()
+            if zygote is not None:
+                zygote.close()
             if engine is not None:
                 engine.abort("run over")
                 engine.close()

@@ -6,12 +6,22 @@ scenario, compile them (``warmup``), open the Zenoh session, declare subscriptio
 and one liveliness token per node, pass the start barrier, wait for ``start``, run, report
 ``done`` and wait for ``exit``. A lost launcher (its liveliness token disappears) ends the
 worker; Ctrl-C or SIGTERM aborts it.
+
+Zygote (``python -m barlift.deploy.worker --zygote PLAN.json``, what the launcher starts): one
+process imports barlift, numpy, scipy, numba and Zenoh once, loads or compiles every node's numba
+code (``warmup``) and the payload's initial load, then forks one worker per process the launcher
+asks for (stdin: ``PROCESS<TAB>LOG`` lines; stdout: ``pid PROCESS PID`` and ``exit PID STATUS``
+lines). A forked worker runs exactly :func:`run_worker`, with the modules and compiled code
+already in memory: the start-up of a run costs one import instead of one per process. The
+zygote opens no Zenoh session and starts no thread before forking; its workers get SIGTERM if it
+dies, and it gets SIGTERM if the launcher dies.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import select
 import signal
 import sys
 import threading
@@ -48,6 +58,8 @@ def run_worker(plan_doc: dict, proc: str) -> int:
     mine = [nodes[n] for n in names]
     for n in mine:
         n.warmup()
+    if plan_doc.get("mode", sc.run.mode) == "lockstep":
+        yield_to_fast_nodes(plan, names)
     cfg = make_config(
         connect=plan_doc.get("connect") or [],
         shm=plan_doc.get("shm", False),
@@ -152,15 +164,156 @@ def run_worker(plan_doc: dict, proc: str) -> int:
     return rc
 
 
+def yield_to_fast_nodes(plan, names: list[str]) -> None:
+    """Lockstep: a process whose nodes all step slower than the fastest node of the run has
+    slack (its outputs are used a whole period later), so it lowers its CPU priority (nice
+    ``BARLIFT_SLOW_NICE``, default 5; 0 = off). On a machine with fewer cores than processes
+    the scheduler then runs the fast exchange loop (vehicles, payload, autopilots) first, and the
+    slow nodes (controller, environment, robots, viz) in the gaps. Results do not depend on it."""
+    try:
+        nice = int(os.environ.get("BARLIFT_SLOW_NICE", "5"))
+    except ValueError:
+        nice = 5
+    fastest = min(sp.period for sp in plan.nodes.values())
+    if nice > 0 and names and all(plan.nodes[n].period > fastest for n in names if n in plan.nodes):
+        try:
+            os.nice(nice)
+        except OSError:
+            pass
+
+
+def _switch_interval() -> None:
+    # hand the GIL to Zenoh's callback threads (events, control) quickly while a node computes
+    sys.setswitchinterval(float(os.environ.get("BARLIFT_SWITCH_INTERVAL", "0.0002")))
+
+
+def preload(plan_doc: dict) -> None:
+    """What every worker of the run would do first: import, build the nodes, compile (numba
+    caches) and compute the payload's initial load (cached per process)."""
+    from barlift.sims.payload_node import initial_load
+
+    sc, _ = scn.load(text=plan_doc["scenario"])
+    _, nodes, _ = make_plan(sc)
+    hosted = {n for ns in plan_doc["processes"].values() for n in ns}
+    for name in sorted(hosted):
+        if name in nodes:
+            nodes[name].warmup()
+    initial_load(sc)
+
+
+def _fork_worker(plan_doc: dict, proc: str, log: str) -> int:
+    sys.stdout.flush()
+    sys.stderr.flush()
+    zygote = os.getpid()
+    pid = os.fork()
+    if pid:
+        return pid
+    rc = 2
+    try:
+        fd = os.open(log, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        os.dup2(fd, 1)
+        os.dup2(fd, 2)
+        os.close(fd)
+        nul = os.open(os.devnull, os.O_RDONLY)
+        os.dup2(nul, 0)
+        os.close(nul)
+        signal.signal(signal.SIGCHLD, signal.SIG_DFL)
+        set_parent_death_signal()
+        if os.getppid() != zygote:  # the zygote died before the death signal was armed
+            os._exit(3)
+        _switch_interval()
+        rc = run_worker(plan_doc, proc)
+    except SystemExit as e:
+        rc = e.code if isinstance(e.code, int) else 1
+    except BaseException:  # noqa: BLE001 - report anything, then leave without running the zygote's code
+        traceback.print_exc()
+        rc = 2
+    finally:
+        try:
+            sys.stdout.flush()
+            sys.stderr.flush()
+        except Exception:  # noqa: BLE001
+            pass
+        os._exit(rc)
+
+
+def zygote_main(plan_path: str) -> int:
+    """Preload, then fork workers on request until stdin closes and every worker has exited."""
+    set_parent_death_signal()
+    with open(plan_path) as f:
+        plan_doc = json.load(f)
+    try:
+        preload(plan_doc)
+    except Exception:  # noqa: BLE001 - the workers redo it and report the error by node
+        traceback.print_exc()
+    out = sys.stdout
+
+    def say(line: str) -> None:
+        out.write(line + "\n")
+        out.flush()
+
+    say("ready")
+    children: dict[int, str] = {}
+    buf = b""
+    fd = sys.stdin.fileno()
+    eof = False
+    t_term = None
+    while True:
+        if not eof:
+            r, _, _ = select.select([fd], [], [], 0.02)
+            if r:
+                chunk = os.read(fd, 4096)
+                if not chunk:
+                    eof = True
+                buf += chunk
+                while b"\n" in buf:
+                    line, buf = buf.split(b"\n", 1)
+                    proc, log = line.decode().split("\t", 1)
+                    pid = _fork_worker(plan_doc, proc, log)
+                    children[pid] = proc
+                    say(f"pid {proc} {pid}")
+        else:
+            time.sleep(0.02)
+        while children:
+            try:
+                pid, status = os.waitpid(-1, os.WNOHANG)
+            except ChildProcessError:
+                children.clear()
+                break
+            if pid == 0:
+                break
+            children.pop(pid, None)
+            say(f"exit {pid} {os.waitstatus_to_exitcode(status)}")
+        if eof:
+            if not children:
+                return 0
+            now = time.monotonic()
+            if t_term is None:  # the launcher is gone or done: no worker outlives it
+                t_term = now
+                for pid in children:
+                    _kill(pid, signal.SIGTERM)
+            elif now - t_term > 3.0:
+                for pid in children:
+                    _kill(pid, signal.SIGKILL)
+                t_term = now
+
+
+def _kill(pid: int, sig: int) -> None:
+    try:
+        os.kill(pid, sig)
+    except ProcessLookupError:
+        pass
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
+    if len(argv) == 2 and argv[0] == "--zygote":
+        return zygote_main(argv[1])
     if len(argv) != 2:
         print("usage: python -m barlift.deploy.worker PLAN.json PROCESS", file=sys.stderr)
         return 2
     set_parent_death_signal()
-    # hand the GIL to Zenoh's delivery thread quickly (default 5 ms would add up to a
-    # whole switch interval of latency to every hop while the node computes)
-    sys.setswitchinterval(float(os.environ.get("BARLIFT_SWITCH_INTERVAL", "0.0002")))
+    _switch_interval()
     with open(argv[0]) as f:
         plan_doc = json.load(f)
     return run_worker(plan_doc, argv[1])

@@ -572,6 +572,21 @@ def _as(name: str, x, shape: tuple[int, ...]) -> np.ndarray:
     return a
 
 
+@numba.njit(cache=True)
+def _finite_inputs(att, attv, plat, wind, ref_pos, ref_vel):
+    """Are all the inputs of :meth:`Payload.advance` finite? (validation, not physics)"""
+    s = 0.0
+    for c in range(2):
+        for d in range(3):
+            s += att[c, d] * 0.0 + attv[c, d] * 0.0 + ref_pos[c, d] * 0.0 + ref_vel[c, d] * 0.0
+    for d in range(3):
+        s += wind[d] * 0.0
+    for j in range(plat.shape[0]):
+        for d in range(7):
+            s += plat[j, d] * 0.0
+    return s == 0.0
+
+
 def swing_angle(attach, attach_vel, bar_ends, bar_vel, ref_pos=None, ref_vel=None) -> tuple[float, float]:
     """α and α̇ of NOTES §3: m = midpoint of the attachment points (the joint-point model of
     eqs. (4)–(5) hangs the bar from them), c = bar centre, r = c − m, γ2 = atan2 of the UAV x-y
@@ -668,6 +683,8 @@ class Payload:
         self._no_plat = np.zeros((0, 7))
         self._zero3 = np.zeros(3)
         self._cn = {}
+        self._inner: dict[float, tuple[int, float]] = {}  # dt -> inner_steps(dt)
+        self._bsize: dict[int, int] = {}  # platforms -> output buffer size
 
     # ---------------------------------------------------------------- set-up
     def warmup(self) -> None:
@@ -819,13 +836,38 @@ class Payload:
             if plat.ndim != 2 or plat.shape[1] != 7:
                 raise ValueError(f"platforms: expected shape (P, 7), got {plat.shape}")
         w = self._zero3 if wind is None else _as("wind", wind, (3,))
-        n, h = self.inner_steps(dt)
+        rp = None if ref_pos is None else _as("ref_pos", ref_pos, (2, 3))
+        rv = None if ref_vel is None else _as("ref_vel", ref_vel, (2, 3))
+        b = self._advance(dt, att, attv, plat, w, rp, rv, advance_attach)
+        return self._wrap(b, plat.shape[0])
+
+    def advance(self, dt: float, attach_pos: np.ndarray, attach_vel: np.ndarray, platforms: np.ndarray,
+                wind: np.ndarray, ref_pos: np.ndarray, ref_vel: np.ndarray) -> np.ndarray:
+        """:meth:`step` for callers that hold their inputs as arrays already (the payload node):
+        the same integration and outputs, without building :class:`PayloadOutputs`.
+
+        Inputs as in :meth:`step`, each a C-contiguous float64 array: attach_pos, attach_vel,
+        ref_pos, ref_vel (2,3); platforms (P,7) (P may be 0); wind (3,). Non-finite inputs raise
+        ValueError naming the input, as in :meth:`step`. Returns the fresh flat output buffer,
+        laid out as :meth:`output_layout` gives."""
+        if not dt > 0.0:
+            raise ValueError(f"dt: expected a positive exchange period in s, got {dt}")
+        if not _finite_inputs(attach_pos, attach_vel, platforms, wind, ref_pos, ref_vel):
+            _as("attach_pos", attach_pos, (2, 3))
+            _as("attach_vel", attach_vel, (2, 3))
+            _as("wind", wind, (3,))
+            _as("ref_pos", ref_pos, (2, 3))
+            _as("ref_vel", ref_vel, (2, 3))
+        return self._advance(dt, attach_pos, attach_vel, platforms, wind, ref_pos, ref_vel, True)
+
+    def _advance(self, dt, att, attv, plat, w, ref_pos, ref_vel, advance_attach) -> np.ndarray:
+        n, h = self._inner.get(dt) or self._inner_cache(dt)
         cn_sum, cn_last, cn_tmp = self._cn_bufs(plat.shape[0])
         _integrate(
             self.pos, self.vel, self._frc, self.mass, self.minv, n, h, att, attv, plat, w, self.prm,
             self._f_sum, cn_sum, cn_last, self._f_tmp, cn_tmp, self._scratch,
         )
-        if not np.isfinite(self.pos[0, 0] + self.pos[-1, 2]):
+        if not math.isfinite(self.pos[0, 0] + self.pos[-1, 2]):
             raise FloatingPointError(
                 f"payload integration diverged at t={self.t:.4f} s (inner_dt={h:g} s): reduce inner_dt"
             )
@@ -833,18 +875,40 @@ class Payload:
         end_att = att + attv * dt if advance_attach else att.copy()
         self.attach = end_att
         self.attach_vel = attv.copy()
-        rp = end_att if ref_pos is None else _as("ref_pos", ref_pos, (2, 3))
-        rv = attv if ref_vel is None else _as("ref_vel", ref_vel, (2, 3))
-        return self._outputs(self._f_sum, cn_sum, cn_last, 1.0 / n, rp, rv)
+        rp = end_att if ref_pos is None else ref_pos
+        rv = attv if ref_vel is None else ref_vel
+        return self._pack_buffer(self._f_sum, cn_sum, cn_last, 1.0 / n, rp, rv)
 
-    def _outputs(self, f_sum, cn_sum, cn_last, inv_n, ref_pos, ref_vel) -> PayloadOutputs:
-        nc, npl = self.nc, cn_sum.shape[1] - 1
+    def _inner_cache(self, dt: float) -> tuple[int, float]:
+        nh = self._inner[dt] = self.inner_steps(dt)
+        return nh
+
+    @staticmethod
+    def output_layout(nc: int, npl: int) -> dict[str, int]:
+        """Offsets in the flat output buffer (:meth:`advance`) for nc masses per chain and npl
+        platforms: [0:6] attach_force (2,3), [6:12] attach_point, [12:18] bar_ends,
+        [18:24] bar_end_velocities, [24:27] bar_center, [27] bar_yaw, [28] bar_pitch, [29] alpha,
+        [30] alpha_dot, then contact_force (2,npl) at ``cn``, ground_force (2,) at ``gr``,
+        in_contact (2,npl, > 0 = true) at ``ic``, cables (2,nc+1,3) at ``cb``, total ``size``."""
         o_cn = 31
         o_gr = o_cn + 2 * npl
         o_ic = o_gr + 2
         o_cb = o_ic + 2 * npl
-        b = np.empty(o_cb + 2 * (nc + 1) * 3)  # one fresh buffer; the fields are views into it
+        return {"cn": o_cn, "gr": o_gr, "ic": o_ic, "cb": o_cb, "size": o_cb + 2 * (nc + 1) * 3}
+
+    def _pack_buffer(self, f_sum, cn_sum, cn_last, inv_n, ref_pos, ref_vel) -> np.ndarray:
+        npl = cn_sum.shape[1] - 1
+        size = self._bsize.get(npl)
+        if size is None:
+            size = self._bsize[npl] = self.output_layout(self.nc, npl)["size"]
+        b = np.empty(size)  # one fresh buffer per call
         _pack(self.pos, self.vel, self.attach, self.attach_vel, ref_pos, ref_vel, f_sum, cn_sum, cn_last, inv_n, b)
+        return b
+
+    def _wrap(self, b: np.ndarray, npl: int) -> PayloadOutputs:
+        nc = self.nc
+        lay = self.output_layout(nc, npl)
+        o_cn, o_gr, o_ic, o_cb = lay["cn"], lay["gr"], lay["ic"], lay["cb"]
         return PayloadOutputs(
             attach_force=b[0:6].reshape(2, 3),
             attach_point=b[6:12].reshape(2, 3),
@@ -870,7 +934,7 @@ class Payload:
                 self.prm, self._f_tmp, cn_tmp, self._scratch)
         rp = self.attach if ref_pos is None else _as("ref_pos", ref_pos, (2, 3))
         rv = self.attach_vel if ref_vel is None else _as("ref_vel", ref_vel, (2, 3))
-        return self._outputs(self._f_tmp, cn_tmp, cn_tmp, 1.0, rp, rv)
+        return self._wrap(self._pack_buffer(self._f_tmp, cn_tmp, cn_tmp, 1.0, rp, rv), plat.shape[0])
 
     # ---------------------------------------------------------------- diagnostics
     def link_lengths(self) -> np.ndarray:

@@ -90,6 +90,7 @@ class PayloadNode(Node):
         self._wind = np.zeros(3)
         self._steps = 0
         self._dt: float | None = None
+        self._layout: dict | None = None  # Payload.output_layout of the flat output buffer
 
     # ------------------------------------------------------------------ lifecycle
     def _build(self) -> Payload:
@@ -122,17 +123,25 @@ class PayloadNode(Node):
             self._attv[c] = 0.0
             self._ref_vel[c] = 0.0
             return
-        v = np.asarray(msg.velocity, dtype=float)
         if msg.attach_point is not None:
-            ap = np.asarray(msg.attach_point, dtype=float)
-            av = np.asarray(msg.attach_velocity, dtype=float) if msg.attach_velocity is not None else v
-        else:
-            R = quat_to_matrix(msg.quaternion)
-            o = self.offsets[c]
-            wx, wy, _ = msg.angular_velocity
-            ap = np.asarray(msg.position, dtype=float) - o * R[:, 2]
-            # ω × r_b with r_b = [0, 0, −o] (body FLU) is [−o ωy, o ωx, 0]
-            av = v + o * (wx * R[:, 1] - wy * R[:, 0])
+            # plain floats: the same IEEE operations as the array expressions below, cheaper
+            v = msg.velocity
+            ap = msg.attach_point
+            av = msg.attach_velocity if msg.attach_velocity is not None else v
+            age = max(0.0, t - msg.t)
+            pos = msg.position
+            self._att[c] = [ap[0] + av[0] * age, ap[1] + av[1] * age, ap[2] + av[2] * age]
+            self._attv[c] = av
+            self._ref[c] = [pos[0] + v[0] * age, pos[1] + v[1] * age, pos[2] + v[2] * age]
+            self._ref_vel[c] = v
+            return
+        v = np.asarray(msg.velocity, dtype=float)
+        R = quat_to_matrix(msg.quaternion)
+        o = self.offsets[c]
+        wx, wy, _ = msg.angular_velocity
+        ap = np.asarray(msg.position, dtype=float) - o * R[:, 2]
+        # ω × r_b with r_b = [0, 0, −o] (body FLU) is [−o ωy, o ωx, 0]
+        av = v + o * (wx * R[:, 1] - wy * R[:, 0])
         age = max(0.0, t - msg.t)
         self._att[c] = ap + av * age
         self._attv[c] = av
@@ -165,13 +174,43 @@ class PayloadNode(Node):
             self._read_ugv(j, inputs.get(f"ugv/{j + 1}/state"), t)
         w = inputs.get("env/wind")
         self._wind[:] = w.velocity if w is not None else 0.0
-        out = m.step(dt, self._att, self._attv, self._plat, self._wind, ref_pos=self._ref + self._ref_vel * dt,
-                     ref_vel=self._ref_vel)
+        b = m.advance(dt, self._att, self._attv, self._plat, self._wind, self._ref + self._ref_vel * dt, self._ref_vel)
         self._steps += 1
         self._dt = dt
         stamp = t + dt
         n = stamp / self.cables_period
-        return self._messages(out, abs(n - round(n)) < 1e-6)
+        return self._messages_flat(b, abs(n - round(n)) < 1e-6)
+
+    def _messages_flat(self, b: np.ndarray, cables: bool) -> dict:
+        """:meth:`_messages` from the flat output buffer of :meth:`Payload.advance` (the same
+        values; one ``tolist`` instead of one per field)."""
+        lay = self._layout
+        if lay is None:
+            lay = self._layout = Payload.output_layout(self.model.nc, self._plat.shape[0])
+        npl = self._plat.shape[0]
+        cb, cn, ic = lay["cb"], lay["cn"], lay["ic"]
+        v = b[:cb].tolist()
+        f = [v[0:3], v[3:6]]
+        out = {
+            "payload/attach/1": self.msg(PayloadAttach, force=f[0], point=v[6:9]),
+            "payload/attach/2": self.msg(PayloadAttach, force=f[1], point=v[9:12]),
+            "payload/state": self.msg(
+                PayloadState,
+                bar_ends=[v[12:15], v[15:18]],
+                bar_end_velocities=[v[18:21], v[21:24]],
+                bar_center=v[24:27],
+                bar_yaw=v[27],
+                bar_pitch=v[28],
+                alpha=v[29],
+                alpha_dot=v[30],
+                cable_force=f,
+                contact_force=[v[cn], v[cn + npl + 1]],
+                in_contact=[v[ic] > 0.0, v[ic + npl + 1] > 0.0],
+            ),
+        }
+        if cables:
+            out["payload/cables"] = self.msg(PayloadCables, points=b[cb:].reshape(2, self.model.nc + 1, 3).tolist())
+        return out
 
     def _messages(self, o: PayloadOutputs, cables: bool) -> dict:
         f = o.attach_force.tolist()

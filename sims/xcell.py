@@ -503,6 +503,27 @@ def _advance(x, ctrl, fext, wind, P, lam, aux, dt, n, out):
     return x
 
 
+@njit(cache=True)
+def _enu_state(x, out, s):
+    """Output path of :meth:`XCell.state` in one call: s (24,) <- position (3, ENU m), velocity
+    (3, ENU m/s), quaternion (4, FLU→ENU), angular_velocity (3, FLU rad/s), yaw (ENU rad),
+    acceleration (3, ENU m/s²), rotor_speed (rad/s), attach_point (3, ENU m), attach_velocity
+    (3, ENU m/s), from the NED/FRD state x (17,) and the :func:`_advance` outputs out (12,).
+    Every conversion is a ``barlift.sims.frames.nb_*`` function (the numba versions of the
+    frames definitions)."""
+    s[0], s[1], s[2] = frames.nb_world_vec(x[0], x[1], x[2])
+    R = frames.nb_quat_to_matrix(x[6], x[7], x[8], x[9])
+    vb = frames.nb_matvec3(R, x[3], x[4], x[5])
+    s[3], s[4], s[5] = frames.nb_world_vec(vb[0], vb[1], vb[2])
+    s[6], s[7], s[8], s[9] = frames.nb_attitude(x[6], x[7], x[8], x[9])
+    s[10], s[11], s[12] = frames.nb_body_vec(x[10], x[11], x[12])
+    s[13] = frames.nb_yaw(frames.nb_yaw_of_quaternion(x[6], x[7], x[8], x[9]))
+    s[14], s[15], s[16] = frames.nb_world_vec(out[0], out[1], out[2])
+    s[17] = x[15]
+    s[18], s[19], s[20] = frames.nb_world_vec(out[3], out[4], out[5])
+    s[21], s[22], s[23] = frames.nb_world_vec(out[6], out[7], out[8])
+
+
 # ----------------------------------------------------------------------------------------
 # Python helpers: states from Euler angles, derivative wrapper
 
@@ -752,6 +773,7 @@ class XCell:
         self.lam = tp["lam"].copy()
         self.aux = np.zeros(_NAUX)
         self.out = np.zeros(12)
+        self._enu = np.zeros(24)  # state() output buffer (see _enu_state)
         self.ctrl = np.array([tp["collective"], tp["lon"], tp["lat"], tp["pedal"], tp["throttle"]])
         self._fe = fe
         self._wn = wn
@@ -792,20 +814,18 @@ class XCell:
         body FLU → world ENU, ``angular_velocity`` (3, body FLU, rad/s), ``yaw`` (rad, ENU),
         ``acceleration`` (3, world ENU m/s², kinematic), ``rotor_speed`` (rad/s), ``attach_point``
         (3, world ENU m), ``attach_velocity`` (3, world ENU m/s). Lists of floats."""
-        x = self.x
-        q = x[6:10]
-        R = frames.quat_to_matrix(q)
-        qe = frames.attitude(q)
+        _enu_state(self.x, self.out, self._enu)
+        s = self._enu.tolist()
         return {
-            "position": frames.world_vec(x[0:3]).tolist(),
-            "velocity": frames.world_vec(R @ x[3:6]).tolist(),
-            "quaternion": qe.tolist(),
-            "angular_velocity": frames.body_vec(x[10:13]).tolist(),
-            "yaw": frames.yaw(frames.yaw_of_quaternion(q)),
-            "acceleration": frames.world_vec(self.out[0:3]).tolist(),
-            "rotor_speed": float(x[15]),
-            "attach_point": frames.world_vec(self.out[3:6]).tolist(),
-            "attach_velocity": frames.world_vec(self.out[6:9]).tolist(),
+            "position": s[0:3],
+            "velocity": s[3:6],
+            "quaternion": s[6:10],
+            "angular_velocity": s[10:13],
+            "yaw": s[13],
+            "acceleration": s[14:17],
+            "rotor_speed": s[17],
+            "attach_point": s[18:21],
+            "attach_velocity": s[21:24],
         }
 
     def internals(self) -> dict:
