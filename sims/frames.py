@@ -187,7 +187,13 @@ def nb_norm4(w, x, y, z):
 def nb_quat_to_matrix(qw, qx, qy, qz):
     """:func:`quat_to_matrix` on scalars: the rotation matrix (3, 3) body -> world."""
     n = nb_norm4(qw, qx, qy, qz)
-    w, x, y, z = qw / n, qx / n, qy / n, qz / n
+    return nb_unit_quat_to_matrix(qw / n, qx / n, qy / n, qz / n)
+
+
+@_njit(cache=True)
+def nb_unit_quat_to_matrix(w, x, y, z):
+    """Rotation matrix (3, 3) body -> world of a quaternion already of unit norm (no
+    normalisation: the hot path of the vehicle models, whose integrators renormalise)."""
     R = np.empty((3, 3))
     R[0, 0] = 1 - 2 * (y * y + z * z)
     R[0, 1] = 2 * (x * y - w * z)

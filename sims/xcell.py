@@ -256,18 +256,7 @@ def _inflow_given_ct(ct, mu, muz, eta, lam0):
 @njit(cache=True)
 def _rot(q):
     """Rotation matrix body→world of a unit quaternion [w, x, y, z]."""
-    w, x, y, z = q[0], q[1], q[2], q[3]
-    R = np.empty((3, 3))
-    R[0, 0] = 1 - 2 * (y * y + z * z)
-    R[0, 1] = 2 * (x * y - w * z)
-    R[0, 2] = 2 * (x * z + w * y)
-    R[1, 0] = 2 * (x * y + w * z)
-    R[1, 1] = 1 - 2 * (x * x + z * z)
-    R[1, 2] = 2 * (y * z - w * x)
-    R[2, 0] = 2 * (x * z - w * y)
-    R[2, 1] = 2 * (y * z + w * x)
-    R[2, 2] = 1 - 2 * (x * x + y * y)
-    return R
+    return frames.nb_unit_quat_to_matrix(q[0], q[1], q[2], q[3])
 
 
 @njit(cache=True)
