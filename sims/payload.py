@@ -167,21 +167,21 @@ _NPRM = 23
 
 
 @numba.njit(cache=True, inline="always", error_model="numpy")
-def _link(pos, vel, frc, a, b, k, c, l0, tonly, kd, wx, wy, wz, dt_out):
-    """Kelvin–Voigt link a→b with its segment drag. Adds the link force and the drag half on b
-    to frc[b]; writes the drag half into dt_out[0:3] and the total force on a (link + drag half)
-    into dt_out[3:6] for the caller to add."""
-    dx = pos[b, 0] - pos[a, 0]
-    dy = pos[b, 1] - pos[a, 1]
-    dz = pos[b, 2] - pos[a, 2]
+def _kv_link(ax, ay, az, avx, avy, avz, bx, by, bz, bvx, bvy, bvz, k, c, l0, tonly, kd, wx, wy, wz):
+    """Kelvin–Voigt link from end a to end b (positions, velocities) with its segment drag.
+    Returns (fx, fy, fz): the link force on a (its opposite acts on b), and (dx, dy, dz): the
+    half of the segment's normal drag that each end receives."""
+    dx = bx - ax
+    dy = by - ay
+    dz = bz - az
     ll = math.sqrt(dx * dx + dy * dy + dz * dz)
     il = 1.0 / ll
     ex = dx * il
     ey = dy * il
     ez = dz * il
-    dvx = vel[b, 0] - vel[a, 0]
-    dvy = vel[b, 1] - vel[a, 1]
-    dvz = vel[b, 2] - vel[a, 2]
+    dvx = bvx - avx
+    dvy = bvy - avy
+    dvz = bvz - avz
     f = k * (ll - l0) + c * (dvx * ex + dvy * ey + dvz * ez)
     if tonly and (ll < l0 or f < 0.0):
         f = 0.0
@@ -189,28 +189,41 @@ def _link(pos, vel, frc, a, b, k, c, l0, tonly, kd, wx, wy, wz, dt_out):
     fy = f * ey
     fz = f * ez
     # drag of the segment at its midpoint, normal component
+    gx = 0.0
+    gy = 0.0
+    gz = 0.0
     if kd > 0.0:
-        mx = 0.5 * (vel[a, 0] + vel[b, 0]) - wx
-        my = 0.5 * (vel[a, 1] + vel[b, 1]) - wy
-        mz = 0.5 * (vel[a, 2] + vel[b, 2]) - wz
+        mx = 0.5 * (avx + bvx) - wx
+        my = 0.5 * (avy + bvy) - wy
+        mz = 0.5 * (avz + bvz) - wz
         va = mx * ex + my * ey + mz * ez
         nx = mx - va * ex
         ny = my - va * ey
         nz = mz - va * ez
         s = -0.5 * kd * ll * math.sqrt(nx * nx + ny * ny + nz * nz)
-        dt_out[0] = s * nx
-        dt_out[1] = s * ny
-        dt_out[2] = s * nz
-    else:
-        dt_out[0] = 0.0
-        dt_out[1] = 0.0
-        dt_out[2] = 0.0
-    frc[b, 0] += dt_out[0] - fx
-    frc[b, 1] += dt_out[1] - fy
-    frc[b, 2] += dt_out[2] - fz
-    dt_out[3] = fx + dt_out[0]
-    dt_out[4] = fy + dt_out[1]
-    dt_out[5] = fz + dt_out[2]
+        gx = s * nx
+        gy = s * ny
+        gz = s * nz
+    return fx, fy, fz, gx, gy, gz
+
+
+@numba.njit(cache=True, inline="always", error_model="numpy")
+def _link(pos, vel, frc, a, b, k, c, l0, tonly, kd, wx, wy, wz, dt_out):
+    """Kelvin–Voigt link a→b with its segment drag (:func:`_kv_link`). Adds the link force and
+    the drag half on b to frc[b]; writes the drag half into dt_out[0:3] and the total force on
+    a (link + drag half) into dt_out[3:6] for the caller to add."""
+    fx, fy, fz, gx, gy, gz = _kv_link(pos[a, 0], pos[a, 1], pos[a, 2], vel[a, 0], vel[a, 1], vel[a, 2],
+                                      pos[b, 0], pos[b, 1], pos[b, 2], vel[b, 0], vel[b, 1], vel[b, 2],
+                                      k, c, l0, tonly, kd, wx, wy, wz)
+    dt_out[0] = gx
+    dt_out[1] = gy
+    dt_out[2] = gz
+    frc[b, 0] += gx - fx
+    frc[b, 1] += gy - fy
+    frc[b, 2] += gz - fz
+    dt_out[3] = fx + gx
+    dt_out[4] = fy + gy
+    dt_out[5] = fz + gz
 
 
 @numba.njit(cache=True, inline="always", error_model="numpy")
@@ -263,41 +276,16 @@ def _forces(pos, vel, frc, mass, att, attv, tau, plat, wind, prm, f_att, cn, scr
         ax = att[cb, 0] + attv[cb, 0] * tau
         ay = att[cb, 1] + attv[cb, 1] * tau
         az = att[cb, 2] + attv[cb, 2] * tau
-        dx = pos[base, 0] - ax
-        dy = pos[base, 1] - ay
-        dz = pos[base, 2] - az
-        ll = math.sqrt(dx * dx + dy * dy + dz * dz)
-        il = 1.0 / ll
-        ex = dx * il
-        ey = dy * il
-        ez = dz * il
-        dvx = vel[base, 0] - attv[cb, 0]
-        dvy = vel[base, 1] - attv[cb, 1]
-        dvz = vel[base, 2] - attv[cb, 2]
-        f = k * (ll - l0) + c * (dvx * ex + dvy * ey + dvz * ez)
-        if tonly and (ll < l0 or f < 0.0):
-            f = 0.0
-        dgx = 0.0
-        dgy = 0.0
-        dgz = 0.0
-        if kd > 0.0:
-            mx = 0.5 * (attv[cb, 0] + vel[base, 0]) - wx
-            my = 0.5 * (attv[cb, 1] + vel[base, 1]) - wy
-            mz = 0.5 * (attv[cb, 2] + vel[base, 2]) - wz
-            va = mx * ex + my * ey + mz * ez
-            nx = mx - va * ex
-            ny = my - va * ey
-            nz = mz - va * ez
-            s = -0.5 * kd * ll * math.sqrt(nx * nx + ny * ny + nz * nz)
-            dgx = s * nx
-            dgy = s * ny
-            dgz = s * nz
-        frc[base, 0] += dgx - f * ex
-        frc[base, 1] += dgy - f * ey
-        frc[base, 2] += dgz - f * ez
-        f_att[cb, 0] = f * ex + dgx
-        f_att[cb, 1] = f * ey + dgy
-        f_att[cb, 2] = f * ez + dgz
+        fx, fy, fz, dgx, dgy, dgz = _kv_link(ax, ay, az, attv[cb, 0], attv[cb, 1], attv[cb, 2],
+                                             pos[base, 0], pos[base, 1], pos[base, 2],
+                                             vel[base, 0], vel[base, 1], vel[base, 2],
+                                             k, c, l0, tonly, kd, wx, wy, wz)
+        frc[base, 0] += dgx - fx
+        frc[base, 1] += dgy - fy
+        frc[base, 2] += dgz - fz
+        f_att[cb, 0] = fx + dgx
+        f_att[cb, 1] = fy + dgy
+        f_att[cb, 2] = fz + dgz
         for j in range(1, nc):
             a = base + j - 1
             _link(pos, vel, frc, a, a + 1, k, c, l0, tonly, kd, wx, wy, wz, scratch)
