@@ -1,12 +1,14 @@
 """Paper scenario benchmark: wall time and real-time factor of the full run (issue 7, Measure).
 
-    python bench/paper_rtf.py [--runs N] [--duration S] [--only mp|inproc] [--profile]
+    python bench/paper_rtf.py [--runs N] [--duration S] [--only mp|mp-per-node|inproc] [--profile]
     python bench/paper_rtf.py --exchange [--exchange-duration S] [--periods 1,2,4,5]
 
 1. The paper scenario (``scenarios/paper.toml``: 200 s, or settled + 5 s) in lockstep,
-   multi-process (one OS process per node over Zenoh, the default deployment) and ``--inproc``
-   (every node in one process), each recorded to MCAP as ``barlift run`` does; medians of
-   ``--runs`` runs (default 3) of wall time and real-time factor (sim time / wall time).
+   multi-process over Zenoh as the scenario deploys it (``[deploy] processes``: each vehicle
+   with its adaptation stage, every other node alone: 7 worker processes), multi-process with
+   one OS process per node (DESIGN §2's default, ``deploy.processes={}``: 9 workers) and
+   ``--inproc`` (every node in one process), each recorded to MCAP as ``barlift run`` does;
+   medians of ``--runs`` runs (default 3) of wall time and real-time factor (sim / wall time).
 2. ``--profile``: where the time goes, from the nodes' own ``node/NAME/status`` figures in each
    recording (``wall_per_step`` × ``steps`` = time inside ``Node.step``): physics (the uav and
    payload nodes), the adaptation stage (autopilot nodes), the controller, the other nodes (env,
@@ -43,6 +45,12 @@ GROUPS = (("physics", ("uav", "payload")), ("autopilot", ("autopilot",)), ("cont
 
 def _load(overrides: list[str]):
     return scn.load("paper", overrides)
+
+
+#: (label, --only name, in-process?, scenario overrides)
+DEPLOYMENTS = (("multi-process", "mp", False, []),
+               ("mp, 1 node/proc", "mp-per-node", False, ["deploy.processes={}"]),
+               ("in-process", "inproc", True, []))
 
 
 def run_once(overrides: list[str], inproc: bool, record: str, time_recorder: bool = False) -> dict:
@@ -119,19 +127,17 @@ def profile_table(label: str, run: dict, inproc: bool) -> str:
 
 def bench(args) -> None:
     overrides = [f"run.duration={args.duration}"] if args.duration else []
-    modes = [("multi-process", False), ("in-process", True)]
-    if args.only:
-        modes = [m for m in modes if (m[1] and args.only == "inproc") or (not m[1] and args.only == "mp")]
+    modes = [m for m in DEPLOYMENTS if not args.only or m[1] == args.only]
     results: dict[str, list[dict]] = {}
     with tempfile.TemporaryDirectory(prefix="paper-rtf-") as tmp:
-        for label, inproc in modes:
+        for label, short, inproc, dep in modes:
             results[label] = []
             for i in range(args.runs):
-                path = str(Path(tmp) / f"{'in' if inproc else 'mp'}{i}.mcap")
-                r = run_once(overrides, inproc, path, time_recorder=args.profile and inproc)
+                path = str(Path(tmp) / f"{short}{i}.mcap")
+                r = run_once(overrides + dep, inproc, path, time_recorder=args.profile and inproc)
                 results[label].append(r)
                 status = "ok" if r["ok"] else f"FAILED: {r['reason'][:200]}"
-                print(f"{label:14s} run {i + 1}/{args.runs}: sim {r['sim']:7.2f} s  wall {r['wall']:7.2f} s  "
+                print(f"{label:16s} run {i + 1}/{args.runs}: sim {r['sim']:7.2f} s  wall {r['wall']:7.2f} s  "
                       f"{r['rtf']:6.2f}x real time  {status}", file=sys.stderr, flush=True)
             if args.profile:
                 med = sorted(results[label], key=lambda r: r["wall"])[len(results[label]) // 2]
@@ -140,13 +146,13 @@ def bench(args) -> None:
     per = {n: sc.nodes[n].period for n in ("uav1", "uav2", "payload")}
     print(f"\npaper scenario, lockstep, exchange period {per['payload'] * 1000:g} ms "
           f"(uav1/uav2/payload), medians of {args.runs} run(s)")
-    print(f"{'deployment':14s} {'sim s':>8s} {'wall s':>8s} {'RTF':>7s}  {'runs (RTF)':s}")
+    print(f"{'deployment':16s} {'sim s':>8s} {'wall s':>8s} {'RTF':>7s}  {'runs (RTF)':s}")
     for label, rs in results.items():
         wall = statistics.median(r["wall"] for r in rs)
         sim = statistics.median(r["sim"] for r in rs)
         rtf = statistics.median(r["rtf"] for r in rs)
         each = ", ".join(f"{r['rtf']:.2f}" for r in rs)
-        print(f"{label:14s} {sim:8.2f} {wall:8.2f} {rtf:6.2f}x  {each}"
+        print(f"{label:16s} {sim:8.2f} {wall:8.2f} {rtf:6.2f}x  {each}"
               + ("" if all(r["ok"] for r in rs) else "  (some runs FAILED)"))
 
 
@@ -225,7 +231,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--runs", type=int, default=3, help="runs per deployment (median reported)")
     ap.add_argument("--duration", type=float, help="shorten the run to this many s of sim time")
-    ap.add_argument("--only", choices=["mp", "inproc"], help="only one deployment")
+    ap.add_argument("--only", choices=[m[1] for m in DEPLOYMENTS], help="only one deployment")
     ap.add_argument("--profile", action="store_true", help="where the time goes (node step times, recorder, bus)")
     ap.add_argument("--exchange", action="store_true", help="convergence study of the UAV <-> payload exchange period")
     ap.add_argument("--exchange-duration", type=float, default=60.0, help="sim time of each study run, s")

@@ -26,12 +26,35 @@ Gains are chosen by bandwidth separation: rate loop ≈ 12 rad/s crossover with 
 motor lag (≈ 55° phase margin), attitude ≈ 6 rad/s, velocity PI ≈ 1.4 rad/s (ζ ≈ 0.8). The
 velocity error fed to the integrators is clamped to ``i_band`` so a large command step winds
 them up little (less overshoot), while they still remove a steady load or wind.
+
+Options for a slung load set down on stiff cables (defaults = the behaviour above;
+``scenarios/paper-quad.toml`` sets them, tests/test_quad.py measures them):
+
+- ``load_observer_tau`` > 0: external-force observer. The residual of the translational
+  dynamics m a − T R ẑ_b + m g ẑ (measured acceleration, thrust 4 k_T Ω̄² from the measured mean
+  rotor speed; plus the modelled drag of the measured velocity when the drag is fed forward) is
+  the force at the attachment point; low-passed with τ it replaces the constant hint ``f_ext``
+  on ``load_observer_axes`` ("vertical": the thrust takes a weight change — the bar set down —
+  within τ instead of the integrator's seconds; it also damps the ≈ 23 rad/s mode of the vehicle
+  mass on the stiff cable, c ≈ k/(τ ω²)). "all" cancels the horizontal cable pull as well, which
+  makes the vehicle stiff against it (no swing damping from its compliance): not for slung loads.
+- ``moment_feedforward``: the moment r × f of that force (r the attachment point from the g.c.)
+  is fed forward in the rate loop. Without it a side pull at the attachment point 0.25 m below
+  the g.c. is held by the attitude loop on an attitude error that tilts the thrust against the
+  pull: the vehicle is ≈ 6× stiffer against a cable than the X-Cell (1.6 rad/s: 10 vs 80 mm/s
+  per N) and damps the bar's swing and torsion (≈ 1.6 rad/s) far less. With it and the observer
+  the horizontal admittance is the velocity loop's (≈ 60 mm/s/N at 1.6 rad/s).
+- ``ref_tau_h`` > 0: 2-DOF velocity PI as in the X-Cell stage — the proportional term acts on
+  (command − velocity), the integrators on (reference model − velocity), the reference a
+  first-order lag of the command filtered in the heading frame (no steady lag on a command
+  turning with the vehicle), so a command step winds up no integral.
+- ``load_hint = "heading"``: the horizontal part of the hint turns with the vehicle's yaw.
 """
 
 from __future__ import annotations
 
 import math
-from typing import Annotated
+from typing import Annotated, Literal
 
 import msgspec
 import numpy as np
@@ -67,6 +90,26 @@ class QuadCascadeParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True
     rate_i_max: Annotated[Vec3NonNeg, Meta(description="rate integrator limits, rad/s^2")] = _v3([6.0, 6.0, 2.0])
     max_yaw_lead: Annotated[float, Meta(gt=0.0, description="max heading reference lead over yaw, rad")] = 0.5
     drag_feedforward: Annotated[bool, Meta(description="feed forward the drag of the commanded velocity")] = True
+    load_observer_tau: Annotated[
+        float, Meta(ge=0.0, description="time constant of the external-force observer, s (0 = off: the f_ext hint as given)")
+    ] = 0.0
+    load_observer_axes: Annotated[
+        Literal["vertical", "all"],
+        Meta(description="axes the observer replaces the f_ext hint on: 'vertical' (z) or 'all' (x, y, z)"),
+    ] = "vertical"
+    load_observer_max: Annotated[
+        float, Meta(gt=0.0, description="bound of each observed external-force component, N")
+    ] = 100.0
+    load_hint: Annotated[
+        Literal["world", "heading"],
+        Meta(description="horizontal part of the f_ext hint: 'world' (as given) or 'heading' (turns with the yaw)"),
+    ] = "world"
+    moment_feedforward: Annotated[
+        bool, Meta(description="feed the moment of the external force about the g.c. forward into the rate loop")
+    ] = False
+    ref_tau_h: Annotated[
+        float, Meta(ge=0.0, description="time constant of the horizontal reference model seen by the integrators, s (0 = raw command)")
+    ] = 0.0
 
     def __post_init__(self):
         if self.thrust_min >= self.thrust_max:
@@ -121,10 +164,48 @@ class QuadAdaptation:
         self.i_v = np.zeros(3)
         self.i_w = np.zeros(3)
         self.psi_ref: float | None = None
+        self.f_obs: np.ndarray | None = None  # observed external force (world ENU, N)
+        self.T_prev: float | None = None  # previous total rotor-thrust command (N)
+        self.psi_hint: float | None = None  # yaw at the first update ("heading" hint)
+        self.ref_h: np.ndarray | None = None  # horizontal reference model, heading frame (m/s)
 
     def hover_rotor_speed(self) -> float:
         """Unloaded hover rotor speed (rad/s)."""
         return math.sqrt(self.m * self.g / (4.0 * self.kt))
+
+    def _drag(self, v_world: np.ndarray, Rz: np.ndarray) -> np.ndarray:
+        """Modelled calm-air drag magnitude of a world velocity (heading-frame axes ≈ level body
+        axes), world ENU N: the vehicle feels −this."""
+        vh = Rz.T @ v_world
+        return Rz @ (self.d_lin * vh + self.d_quad * np.abs(vh) * vh)
+
+    def _observe(self, dt: float, state: dict, f_ext, v: np.ndarray, R: np.ndarray, Rz: np.ndarray) -> np.ndarray:
+        """External-force observer: the residual m a − T R ẑ_b + m g ẑ (+ the modelled drag of
+        the measured velocity when the drag is fed forward, so that it is not counted twice) of
+        the translational dynamics, low-passed with ``load_observer_tau``. T is the measured
+        thrust 4 k_T Ω̄² (``rotor_speed``, the mean rotor speed) or, without it, the previous
+        thrust command. Starts at the hint ``f_ext`` (zero if None). Returns the force to feed
+        forward (world ENU, N): the observed one on ``load_observer_axes``, the hint elsewhere."""
+        c = self.c
+        hint = np.zeros(3) if f_ext is None else np.asarray(f_ext, dtype=float).reshape(3)
+        if self.f_obs is None:
+            self.f_obs = np.clip(hint, -c.load_observer_max, c.load_observer_max)
+        elif dt > 0.0:
+            acc = state.get("acceleration")
+            rs = state.get("rotor_speed")
+            thrust = 4.0 * self.kt * float(rs) ** 2 if rs is not None else self.T_prev
+            if acc is not None and thrust is not None:
+                resid = self.m * np.asarray(acc, dtype=float) - thrust * R[:, 2]
+                resid[2] += self.m * self.g
+                if c.drag_feedforward:
+                    resid += self._drag(v, Rz)
+                self.f_obs += (1.0 - math.exp(-dt / c.load_observer_tau)) * (resid - self.f_obs)
+                np.clip(self.f_obs, -c.load_observer_max, c.load_observer_max, out=self.f_obs)
+        if c.load_observer_axes == "all":
+            return self.f_obs.copy()
+        out = hint.copy()
+        out[2] = self.f_obs[2]
+        return out
 
     def update(self, dt: float, cmd, state: dict, *, f_ext=None, wind=None) -> tuple[dict, dict]:
         """One cascade step.
@@ -163,16 +244,37 @@ class QuadAdaptation:
         lead = min(max(lead, -self.c.max_yaw_lead), self.c.max_yaw_lead)
         self.psi_ref = wrap_pi(psi + lead)
 
+        Rz = _rz(psi)
+        c = self.c
+        # --- force hint: horizontal part turned with the heading ------------------------
+        if f_ext is not None and c.load_hint == "heading":
+            if self.psi_hint is None:
+                self.psi_hint = psi
+            f_ext = np.asarray(f_ext, dtype=float).reshape(3).copy()
+            f_ext[:2] = _rz(psi - self.psi_hint)[:2, :2] @ f_ext[:2]
+        # --- external-force observer (replaces the f_ext hint on its axes) ----------------
+        f_moment = f_ext
+        if c.load_observer_tau > 0.0:
+            f_ext = self._observe(dt, state, f_ext, v, R, Rz)
+            f_moment = self.f_obs
+
         # --- velocity loops (heading frame P, world-frame I) ---------------------------
         e = v_c - v
-        Rz = _rz(psi)
+        e_i = e
+        if c.ref_tau_h > 0.0:  # 2-DOF PI: the integrators see a lagged (heading-frame) command
+            vh_c = Rz.T @ v_c
+            if self.ref_h is None:
+                self.ref_h = (Rz.T @ v)[:2].copy()
+            if dt > 0.0:
+                self.ref_h += (1.0 - math.exp(-dt / c.ref_tau_h)) * (vh_c[:2] - self.ref_h)
+            e_i = e.copy()
+            e_i[:2] = Rz[:2, :2] @ self.ref_h - v[:2]
         a_d = Rz @ (self.k_v * (Rz.T @ e)) + self.i_v
         F = m * (a_d + np.array([0.0, 0.0, g]))
         if f_ext is not None:
             F = F - np.asarray(f_ext, dtype=float)
         if self.c.drag_feedforward:
-            vh = Rz.T @ v_c  # level-attitude body axes ≈ heading frame
-            F = F + Rz @ (self.d_lin * vh + self.d_quad * np.abs(vh) * vh)
+            F = F + self._drag(v_c, Rz)
         # tilt limit
         fz = max(F[2], self.T_min * math.cos(self.c.max_tilt))
         fh = F[:2]
@@ -196,7 +298,7 @@ class QuadAdaptation:
 
         # anti-windup: integrate unless pushing further into a saturation
         if dt > 0:
-            di = self.k_vi * np.clip(e, -self.i_band, self.i_band) * dt
+            di = self.k_vi * np.clip(e_i, -self.i_band, self.i_band) * dt
             if tilt_sat or thrust_sat_hi:
                 for k in (0, 1):
                     if di[k] * F[k] > 0:
@@ -226,6 +328,9 @@ class QuadAdaptation:
         ew = w_d - w
         alpha = self.k_rate * ew + self.i_w
         tau = self.J * alpha + np.cross(w, self.J * w)
+        if c.moment_feedforward and f_moment is not None and state.get("attach_point") is not None:
+            r_b = R.T @ (np.asarray(state["attach_point"], dtype=float) - np.asarray(state["position"], dtype=float))
+            tau = tau - np.cross(r_b, R.T @ np.asarray(f_moment, dtype=float))
 
         # --- mixer ------------------------------------------------------------------
         T_mix = min(max(float(F @ R[:, 2]), self.T_min), self.T_max)
@@ -243,5 +348,6 @@ class QuadAdaptation:
         t_rot = np.clip(t_rot, lo, hi)
         if dt > 0 and not mix_sat:
             self.i_w = np.clip(self.i_w + self.k_rate_i * ew * dt, -self.rate_i_max, self.rate_i_max)
+        self.T_prev = float(t_rot.sum())
         rotor_speeds = np.sqrt(t_rot / self.kt)
         return {"rotor_speeds": rotor_speeds.tolist()}, target

@@ -35,6 +35,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
+from numba import njit
 
 from barlift.controller.tasks import wrap_2pi, wrap_pi
 
@@ -47,29 +48,73 @@ RCOND = 1e-9
 GRAM_DET = 1e-8
 
 
+@njit(cache=True)
+def _pinv(J: np.ndarray) -> np.ndarray:
+    m, n = J.shape
+    if m == 1:
+        nn = 0.0
+        for j in range(n):
+            nn += J[0, j] * J[0, j]
+        return np.ascontiguousarray(J.T / nn) if nn > 1e-300 else np.zeros((n, 1))
+    if m <= n:
+        G = J @ J.T
+        scale = np.trace(G) / m
+        if scale > 0.0 and np.linalg.det(G) > GRAM_DET * scale**m:
+            return np.ascontiguousarray(np.linalg.solve(G, J).T)
+    return np.ascontiguousarray(np.linalg.pinv(J, rcond=RCOND))
+
+
+@njit(cache=True)
+def _pinv_null(J: np.ndarray):
+    """(J⁺, I − J⁺J) in one call."""
+    Jp = _pinv(J)
+    return Jp, np.eye(J.shape[1]) - Jp @ J
+
+
+def _as2d(J) -> np.ndarray:
+    J = np.asarray(J, dtype=np.float64)
+    return np.ascontiguousarray(J.reshape(1, -1) if J.ndim == 1 else J)
+
+
+def _as1d(b) -> np.ndarray:
+    return np.ascontiguousarray(np.asarray(b, dtype=np.float64).reshape(-1))
+
+
+@njit(cache=True)
+def _paper4(J1, b1, J2, b2, J3, b3, J4, b4):
+    """(19) for four levels: contributions (4, n) P_k v_k, P_k = N_1 … N_{k−1}, and v_k (4, n)."""
+    n = J1.shape[1]
+    contrib = np.empty((4, n))
+    vk = np.empty((4, n))
+    P = np.eye(n)
+    P = _level(J1, b1, P, vk[0], contrib[0])
+    P = _level(J2, b2, P, vk[1], contrib[1])
+    P = _level(J3, b3, P, vk[2], contrib[2])
+    _level(J4, b4, P, vk[3], contrib[3])
+    return contrib, vk
+
+
+@njit(cache=True)
+def _level(J, b, P, v_out, c_out):
+    """One level of (19): v_k = J⁺b into v_out, P v_k into c_out; returns P N_k."""
+    Jp, N = _pinv_null(J)
+    v_out[:] = Jp @ b
+    c_out[:] = P @ v_out
+    return P @ N
+
+
 def pinv(J: np.ndarray) -> np.ndarray:
     """Moore–Penrose pseudo-inverse of J (m, n), small m ≤ n; zero rows give zero columns.
 
     Full row rank and well conditioned: Jᵀ(JJᵀ)⁻¹ (one small solve); otherwise the SVD
-    pseudo-inverse with relative cut-off :data:`RCOND`.
+    pseudo-inverse with relative cut-off :data:`RCOND` (compiled: one call of a few µs).
     """
-    J = np.atleast_2d(J)
-    m, n = J.shape
-    if m == 1:
-        nn = float(J[0] @ J[0])
-        return (J.T / nn) if nn > 1e-300 else np.zeros((n, 1))
-    if m <= n:
-        G = J @ J.T
-        scale = float(np.trace(G)) / m
-        if scale > 0.0 and np.linalg.det(G) > GRAM_DET * scale**m:
-            return np.linalg.solve(G, J).T
-    return np.linalg.pinv(J, rcond=RCOND)
+    return _pinv(_as2d(J))
 
 
 def null_projector(J: np.ndarray) -> np.ndarray:
     """N = I − J⁺J (n, n)."""
-    J = np.atleast_2d(J)
-    return np.eye(J.shape[1]) - pinv(J) @ J
+    return _pinv_null(_as2d(J))[1]
 
 
 def sat(k1: float, k2: float, e):
@@ -97,8 +142,17 @@ def navigation_law(
     with an all-zero Jacobian (J1 when V = 0) contributes nothing and projects nothing.
     Returns :class:`NavResult`; v_c in the units of q̇ (m/s, rad/s).
     """
+    if projector == "paper" and len(tasks) == 4:  # the paper's four levels: one compiled call
+        (J1, b1), (J2, b2), (J3, b3), (J4, b4) = tasks
+        contrib, vk = _paper4(_as2d(J1), _as1d(b1), _as2d(J2), _as1d(b2), _as2d(J3), _as1d(b3), _as2d(J4), _as1d(b4))
+        return NavResult(contrib.sum(axis=0), contrib, list(vk))
     n = np.atleast_2d(tasks[0][0]).shape[1]
-    vk = [pinv(J) @ np.atleast_1d(b) for J, b in tasks]
+    if projector == "paper":  # one pseudo-inverse per task serves v_k and N_k
+        pn = [_pinv_null(_as2d(J)) for J, _ in tasks]
+        vk = [Jp @ np.atleast_1d(b) for (Jp, _), (_, b) in zip(pn, tasks)]
+        Ns = [N for _, N in pn]
+    else:
+        vk = [pinv(J) @ np.atleast_1d(b) for J, b in tasks]
     if projector == "successive":
         v = np.zeros(n)
         contrib = np.zeros((len(tasks), n))
@@ -111,14 +165,12 @@ def navigation_law(
             rows.append(J)
             Nbar = null_projector(np.vstack(rows))
         return NavResult(v, contrib, vk)
-    if projector == "paper":
-        Ns = [null_projector(J) for J, _ in tasks]
-    elif projector == "augmented":
+    if projector == "augmented":
         Ns, rows = [], []
         for J, _ in tasks:
             rows.append(np.atleast_2d(J))
             Ns.append(null_projector(np.vstack(rows)))
-    else:
+    elif projector != "paper":
         raise ValueError(f"controller.projector: expected 'paper', 'augmented' or 'successive', got {projector!r}")
     contrib = np.zeros((len(tasks), n))
     P = np.eye(n)

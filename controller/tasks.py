@@ -39,6 +39,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
+from numba import njit
 
 _I3 = np.eye(3)
 #: [I3 0 I3 0] (3×8): picks ξ1 + ξ2 from q̇
@@ -56,11 +57,13 @@ J4 = np.vstack([J_PSI1, J_PSI2])
 EPS_DIST = 1e-6
 
 
+@njit(cache=True)
 def wrap_2pi(a: float) -> float:
     """Angle wrapped to (−π, π] (yaw errors, NOTES §1)."""
     return math.pi - (math.pi - a) % (2.0 * math.pi)
 
 
+@njit(cache=True)
 def wrap_pi(a: float) -> float:
     """Line-angle error wrapped modulo π to (−π/2, π/2] (γ2, γ_m errors, NOTES §1)."""
     return 0.5 * math.pi - (0.5 * math.pi - a) % math.pi
@@ -137,16 +140,25 @@ def bar_model(
     Returns :class:`BarModel` (positions m, world ENU; J (3, 8); A_ℓ (3,) m/s).
     """
     f = form if form is not None else formation(q)
-    lB, lC, lam = geom.bar_length, geom.cable_length, geom.lam
-    d = f.d
+    if jacobian not in ("exact", "printed"):
+        raise ValueError(f"controller.jacobian: expected 'exact' or 'printed', got {jacobian!r}")
+    q = np.ascontiguousarray(q, dtype=np.float64)
+    return BarModel(*_bar_model(q, float(alpha), float(alpha_dot), float(geom.bar_length), float(geom.cable_length),
+                                float(geom.attach_offset), float(geom.lam), jacobian == "exact", float(f.d),
+                                float(f.gamma2), f.J_d, f.J_gamma2))
+
+
+@njit(cache=True)
+def _bar_model(q, alpha, alpha_dot, lB, lC, attach_offset, lam, exact, d, gamma2, J_d, J_gamma2):
+    """:func:`bar_model`, compiled: (ξ_ℓ1, ξ_ℓ2, ξ_ℓ, J_ℓ1, J_ℓ2, J_ℓ, A_ℓ, h)."""
     p1 = q[0:3].copy()
     p2 = q[4:7].copy()
-    p1[2] -= geom.attach_offset
-    p2[2] -= geom.attach_offset
+    p1[2] -= attach_offset
+    p2[2] -= attach_offset
     h2 = lC * lC - 0.25 * (d - lB) ** 2
     h = math.sqrt(max(h2, EPS_DIST**2))
     sa, ca = math.sin(alpha), math.cos(alpha)
-    s2, c2 = math.sin(f.gamma2), math.cos(f.gamma2)
+    s2, c2 = math.sin(gamma2), math.cos(gamma2)
     n = np.array([sa * s2, -sa * c2, -ca])
     mid = 0.5 * (p1 + p2)
     diff = p1 - p2
@@ -154,20 +166,18 @@ def bar_model(
     xi_l1 = mid + k * diff + h * n
     xi_l2 = mid - k * diff + h * n
     xi_l = (1.0 - lam) * xi_l1 + lam * xi_l2
-    common = 0.5 * SUM_POS + h * sa * np.outer([c2, s2, 0.0], f.J_gamma2)
-    if jacobian == "exact":
-        common = common + ((d - lB) / (4.0 * h)) * np.outer(-n, f.J_d)
-        end = k * DIFF_POS - (lB / (2.0 * d * d)) * np.outer(diff, f.J_d)
-    elif jacobian == "printed":
-        common = common + (d / (4.0 * h)) * np.outer(-n, f.J_d)
+    common = 0.5 * SUM_POS + h * sa * np.outer(np.array([c2, s2, 0.0]), J_gamma2)
+    if exact:
+        common = common + ((d - lB) / (4.0 * h)) * np.outer(-n, J_d)
+        end = k * DIFF_POS - (lB / (2.0 * d * d)) * np.outer(diff, J_d)
+    else:  # printed
+        common = common + (d / (4.0 * h)) * np.outer(-n, J_d)
         end = -k * DIFF_POS
-    else:
-        raise ValueError(f"controller.jacobian: expected 'exact' or 'printed', got {jacobian!r}")
     J_l1 = common + end
     J_l2 = common - end
     J_l = (1.0 - lam) * J_l1 + lam * J_l2
     A_l = h * np.array([ca * s2, -ca * c2, sa]) * alpha_dot
-    return BarModel(xi_l1, xi_l2, xi_l, J_l1, J_l2, J_l, A_l, h)
+    return xi_l1, xi_l2, xi_l, J_l1, J_l2, J_l, A_l, h
 
 
 @dataclass(frozen=True)
@@ -267,24 +277,87 @@ def measured_alpha(xi1: np.ndarray, xi2: np.ndarray, end1: np.ndarray, end2: np.
 
 
 
+@njit(cache=True)
 def _hang_ends(phi: float, D: float, H: float, L: float, b: float):
-    """Bar ends (u1, w1, u2, w2) of the planar cable–bar linkage with cable 1 at angle φ from the
-    vertical (attachment 1 at (0, 0), attachment 2 at (D, H)); None if it cannot close."""
+    """Bar ends (ok, u1, w1, u2, w2) of the planar cable–bar linkage with cable 1 at angle φ from
+    the vertical (attachment 1 at (0, 0), attachment 2 at (D, H)); ok = False if it cannot close."""
     e1u, e1w = L * math.sin(phi), -L * math.cos(phi)
     du, dw = D - e1u, H - e1w
     r = math.hypot(du, dw)
     if not abs(L - b) < r < L + b:
-        return None
+        return False, 0.0, 0.0, 0.0, 0.0
     a = (b * b - L * L + r * r) / (2.0 * r)
     hh = math.sqrt(max(b * b - a * a, 0.0))
     pu, pw = e1u + a * du / r, e1w + a * dw / r
     w_a, w_b = pw + hh * du / r, pw - hh * du / r
     if w_a < w_b:  # the lower of the two closures: the hanging one
-        return e1u, e1w, pu - hh * dw / r, w_a
-    return e1u, e1w, pu + hh * dw / r, w_b
+        return True, e1u, e1w, pu - hh * dw / r, w_a
+    return True, e1u, e1w, pu + hh * dw / r, w_b
 
 
 _GOLD = 0.5 * (3.0 - math.sqrt(5.0))
+
+
+@njit(cache=True)
+def _hang_height(phi: float, D: float, H: float, L: float, b: float) -> float:
+    """Bar-centre height of the linkage at φ (equal end masses), +inf if it cannot close."""
+    ok, _, w1, _, w2 = _hang_ends(phi, D, H, L, b)
+    return 0.5 * (w1 + w2) if ok else math.inf
+
+
+@njit(cache=True)
+def _hang_slope(phi: float, D: float, H: float, L: float, b: float) -> float:
+    """d(centre height)/dφ of the linkage (virtual work): end 1 moves ⊥ cable 1, end 2 ⊥ cable 2
+    at the rate that keeps the bar length; zero at the equilibrium; NaN if it cannot close."""
+    ok, u1, w1, u2, w2 = _hang_ends(phi, D, H, L, b)
+    if not ok:
+        return math.nan
+    v1u, v1w = L * math.cos(phi), L * math.sin(phi)
+    n2u, n2w = -(w2 - H), u2 - D  # ⊥ cable 2
+    bu, bw = u2 - u1, w2 - w1
+    den = bu * n2u + bw * n2w
+    if abs(den) < 1e-12:
+        return math.nan
+    lam2 = (bu * v1u + bw * v1w) / den
+    return 0.5 * (v1w + lam2 * n2w)
+
+
+@njit(cache=True)
+def _static_hang(D: float, H: float, L: float, b: float, lam: float):
+    phi0 = math.asin(max(-1.0, min(1.0, (D - b) / (2.0 * L))))
+    lo, hi = phi0 - 0.8, phi0 + 0.8
+    x1, x2 = lo + _GOLD * (hi - lo), hi - _GOLD * (hi - lo)
+    f1, f2 = _hang_height(x1, D, H, L, b), _hang_height(x2, D, H, L, b)
+    for _ in range(30):  # golden section: interval 1.6 · 0.618^30 ≈ 9e-7 rad
+        if f1 < f2:
+            hi, x2, f2 = x2, x1, f1
+            x1 = lo + _GOLD * (hi - lo)
+            f1 = _hang_height(x1, D, H, L, b)
+        else:
+            lo, x1, f1 = x1, x2, f2
+            x2 = hi - _GOLD * (hi - lo)
+            f2 = _hang_height(x2, D, H, L, b)
+    # then the simple root of the slope by secant steps (the flat minimum alone leaves φ
+    # uncertain to ≈ √ε; the root is accurate to rounding)
+    pa, pb = lo, hi
+    ga, gb = _hang_slope(pa, D, H, L, b), _hang_slope(pb, D, H, L, b)
+    for _ in range(12):
+        if not (math.isfinite(ga) and math.isfinite(gb)) or gb == ga:
+            break
+        pc = pb - gb * (pb - pa) / (gb - ga)
+        if not lo - 1e-3 <= pc <= hi + 1e-3:
+            break
+        pa, ga, pb, gb = pb, gb, pc, _hang_slope(pc, D, H, L, b)
+        if abs(pb - pa) < 1e-15:
+            break
+    if math.isfinite(gb) and lo - 1e-3 <= pb <= hi + 1e-3:
+        lo = hi = pb
+    ok, u1, w1, u2, w2 = _hang_ends(0.5 * (lo + hi), D, H, L, b)
+    if not ok:
+        d = math.hypot(D, H)
+        h = math.sqrt(max(L * L - 0.25 * (d - b) ** 2, EPS_DIST**2))
+        return 0.5 * D, 0.5 * H - h, math.atan2(H, D)
+    return (1.0 - lam) * u1 + lam * u2, (1.0 - lam) * w1 + lam * w2, math.atan2(w2 - w1, u2 - u1)
 
 
 def static_hang(D: float, H: float, cable_length: float, bar_length: float, lam: float = 0.5) -> tuple[float, float, float]:
@@ -292,69 +365,14 @@ def static_hang(D: float, H: float, cable_length: float, bar_length: float, lam:
     in their vertical plane: attachment 1 at (0, 0), attachment 2 at (D, H) (D > 0 horizontal
     along e∥ toward attachment 2, H up; m). The bar's two equal end masses hang where the bar
     centre is lowest (the linkage has one degree of freedom: cable 1's angle φ; a golden-section
-    search, then secant steps on the slope of the centre height). Returns (u, w, θ): the bar point (1 − λ)·end 1 + λ·end 2 (m, along
-    e∥ and up from attachment 1) and the bar pitch θ = atan2(w2 − w1, u2 − u1) (rad). With H = 0
-    it is the trapezoid of eqs. (4)–(5) (u = D/2, w = −h, θ = 0); with H ≠ 0 the bar pitches by
-    ≈ 2γ1 for the paper's geometry and its centre moves along e∥ (the model of eqs. (4)–(5) keeps
-    it parallel to the UAV segment, below the midpoint). Falls back to that model when the
-    linkage cannot close (e.g. D < ℓB − 2ℓC)."""
-    L, b = cable_length, bar_length
-
-    def height(phi: float) -> float:
-        e = _hang_ends(phi, D, H, L, b)
-        return math.inf if e is None else 0.5 * (e[1] + e[3])  # equal end masses: the bar's centre
-
-    def slope(phi: float) -> float:
-        """d(centre height)/dφ of the linkage (virtual work): end 1 moves ⊥ cable 1, end 2 ⊥
-        cable 2 at the rate that keeps the bar length; zero at the equilibrium."""
-        e = _hang_ends(phi, D, H, L, b)
-        if e is None:
-            return math.nan
-        v1u, v1w = L * math.cos(phi), L * math.sin(phi)
-        n2u, n2w = -(e[3] - H), e[2] - D  # ⊥ cable 2
-        bu, bw = e[2] - e[0], e[3] - e[1]
-        den = bu * n2u + bw * n2w
-        if abs(den) < 1e-12:
-            return math.nan
-        lam2 = (bu * v1u + bw * v1w) / den
-        return 0.5 * (v1w + lam2 * n2w)
-
-    phi0 = math.asin(max(-1.0, min(1.0, (D - b) / (2.0 * L))))
-    lo, hi = phi0 - 0.8, phi0 + 0.8
-    x1, x2 = lo + _GOLD * (hi - lo), hi - _GOLD * (hi - lo)
-    f1, f2 = height(x1), height(x2)
-    for _ in range(30):  # golden section: interval 1.6 · 0.618^30 ≈ 9e-7 rad
-        if f1 < f2:
-            hi, x2, f2 = x2, x1, f1
-            x1 = lo + _GOLD * (hi - lo)
-            f1 = height(x1)
-        else:
-            lo, x1, f1 = x1, x2, f2
-            x2 = hi - _GOLD * (hi - lo)
-            f2 = height(x2)
-    # then the simple root of the slope by secant steps (the flat minimum alone leaves φ
-    # uncertain to ≈ √ε; the root is accurate to rounding)
-    pa, pb = lo, hi
-    ga, gb = slope(pa), slope(pb)
-    for _ in range(12):
-        if not (math.isfinite(ga) and math.isfinite(gb)) or gb == ga:
-            break
-        pc = pb - gb * (pb - pa) / (gb - ga)
-        if not lo - 1e-3 <= pc <= hi + 1e-3:
-            break
-        pa, ga, pb, gb = pb, gb, pc, slope(pc)
-        if abs(pb - pa) < 1e-15:
-            break
-    if math.isfinite(gb) and lo - 1e-3 <= pb <= hi + 1e-3:
-        lo = hi = pb
-    e = _hang_ends(0.5 * (lo + hi), D, H, L, b)
-    if e is None:
-        d = math.hypot(D, H)
-        h = math.sqrt(max(L * L - 0.25 * (d - b) ** 2, EPS_DIST**2))
-        return 0.5 * D, 0.5 * H - h, math.atan2(H, D)
-    u = (1.0 - lam) * e[0] + lam * e[2]
-    w = (1.0 - lam) * e[1] + lam * e[3]
-    return u, w, math.atan2(e[3] - e[1], e[2] - e[0])
+    search, then secant steps on the slope of the centre height; compiled, one call). Returns
+    (u, w, θ): the bar point (1 − λ)·end 1 + λ·end 2 (m, along e∥ and up from attachment 1) and
+    the bar pitch θ = atan2(w2 − w1, u2 − u1) (rad). With H = 0 it is the trapezoid of eqs.
+    (4)–(5) (u = D/2, w = −h, θ = 0); with H ≠ 0 the bar pitches by ≈ 2γ1 for the paper's
+    geometry and its centre moves along e∥ (the model of eqs. (4)–(5) keeps it parallel to the
+    UAV segment, below the midpoint). Falls back to that model when the linkage cannot close
+    (e.g. D < ℓB − 2ℓC)."""
+    return _static_hang(float(D), float(H), float(cable_length), float(bar_length), float(lam))
 
 
 @dataclass
@@ -401,41 +419,53 @@ def sway_offset(
     differentiated. Returns :class:`SwayOffset`.
     """
     f = form if form is not None else formation(q)
-    e = np.asarray(bar_ends, float).reshape(2, 3)
-    lam = geom.lam
-    a1 = np.array([q[0], q[1], q[2] - geom.attach_offset])
-    s2, c2 = math.sin(f.gamma2), math.cos(f.gamma2)
+    e = np.ascontiguousarray(bar_ends, dtype=np.float64).reshape(2, 3)
+    rate = bar_end_velocities is not None and q_dot is not None
+    ev = np.ascontiguousarray(bar_end_velocities, dtype=np.float64).reshape(2, 3) if rate else e
+    qd = np.ascontiguousarray(q_dot, dtype=np.float64).reshape(8) if rate else _ZERO8
+    q = np.ascontiguousarray(q, dtype=np.float64)
+    s, s_dot, e_perp, e_par, hang = _sway_offset(
+        q, e, float(geom.bar_length), float(geom.cable_length), float(geom.attach_offset), float(geom.lam),
+        float(f.d), float(f.gamma2), f.J_d, f.J_gamma1, f.J_gamma2, rate, ev, qd)
+    return SwayOffset(s, s_dot if rate else None, e_perp, e_par, hang)
+
+
+_ZERO8 = np.zeros(8)
+
+
+@njit(cache=True)
+def _sway_offset(q, e, lB, lC, attach_offset, lam, d, gamma2, J_d, J_gamma1, J_gamma2, rate, ev, qd):
+    """:func:`sway_offset`, compiled: (s, s_dot (zeros without ``rate``), e_perp, e_par, hang)."""
+    a1 = np.array([q[0], q[1], q[2] - attach_offset])
+    s2, c2 = math.sin(gamma2), math.cos(gamma2)
     e_perp = np.array([s2, -c2, 0.0])
     e_par = np.array([c2, s2, 0.0])
     D = math.hypot(q[4] - q[0], q[5] - q[1])
     H = q[6] - q[2]
-    hang = static_hang(D, H, geom.cable_length, geom.bar_length, lam)
+    hang = _static_hang(D, H, lC, lB, lam)
     r = (1.0 - lam) * e[0] + lam * e[1] - a1
     Db = e[1] - e[0]
-    nb2 = float(Db @ Db)
+    nb2 = Db[0] * Db[0] + Db[1] * Db[1] + Db[2] * Db[2]
     nb = math.sqrt(max(nb2, EPS_DIST**2))
     rho2 = max(Db[0] * Db[0] + Db[1] * Db[1], EPS_DIST**2)
     yaw = math.atan2(Db[1], Db[0])
     pitch = math.asin(max(-1.0, min(1.0, Db[2] / nb)))
-    s = np.array([r @ e_perp, r @ e_par - hang[0], r[2] - hang[1], wrap_2pi(yaw - f.gamma2), pitch - hang[2]])
-    s_dot = None
-    if bar_end_velocities is not None and q_dot is not None:
-        ev = np.asarray(bar_end_velocities, float).reshape(2, 3)
-        qd = np.asarray(q_dot, float).reshape(8)
-        model = bar_model(q, 0.0, 0.0, geom, "exact", f)
-        g2_dot = float(f.J_gamma2 @ qd)
-        g1_dot = float(f.J_gamma1 @ qd)
-        rd = (1.0 - lam) * ev[0] + lam * ev[1] - model.J_l @ qd  # relative to the model bar
-        rm = (1.0 - lam) * e[0] + lam * e[1] - model.xi_l
+    s = np.array([r @ e_perp, r @ e_par - hang[0], r[2] - hang[1], wrap_2pi(yaw - gamma2), pitch - hang[2]])
+    s_dot = np.zeros(5)
+    if rate:
+        model = _bar_model(q, 0.0, 0.0, lB, lC, attach_offset, lam, True, d, gamma2, J_d, J_gamma2)
+        xi_l, J_l = model[2], model[5]
+        g2_dot = J_gamma2 @ qd
+        g1_dot = J_gamma1 @ qd
+        rd = (1.0 - lam) * ev[0] + lam * ev[1] - J_l @ qd  # relative to the model bar
+        rm = (1.0 - lam) * e[0] + lam * e[1] - xi_l
         Dd = ev[1] - ev[0]
         yaw_dot = (Db[0] * Dd[1] - Db[1] * Dd[0]) / rho2
-        pitch_dot = (Dd[2] * nb2 - Db[2] * float(Db @ Dd)) / (nb2 * math.sqrt(rho2))
+        pitch_dot = (Dd[2] * nb2 - Db[2] * (Db @ Dd)) / (nb2 * math.sqrt(rho2))
         # components in the rotating frame: ė⊥ = γ̇2 e∥, ė∥ = −γ̇2 e⊥
-        s_dot = np.array([
-            rd @ e_perp + g2_dot * (rm @ e_par),
-            rd @ e_par - g2_dot * (rm @ e_perp),
-            rd[2],
-            yaw_dot - g2_dot,
-            pitch_dot - g1_dot,
-        ])
-    return SwayOffset(s, s_dot, e_perp, e_par, hang)
+        s_dot[0] = rd @ e_perp + g2_dot * (rm @ e_par)
+        s_dot[1] = rd @ e_par - g2_dot * (rm @ e_perp)
+        s_dot[2] = rd[2]
+        s_dot[3] = yaw_dot - g2_dot
+        s_dot[4] = pitch_dot - g1_dot
+    return s, s_dot, e_perp, e_par, hang

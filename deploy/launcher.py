@@ -141,6 +141,20 @@ class _ZygoteChild:
         self._signal(signal.SIGKILL)
 
 
+#: BLAS/OpenMP thread pools of the worker processes: one thread each (a node steps small
+#: matrices; with one process per node on a few cores, pooled threads only contend). An
+#: explicit setting in the environment is kept.
+_WORKER_THREADS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+def worker_env() -> dict[str, str]:
+    """The environment of a worker process (the launcher's, one BLAS thread by default)."""
+    env = dict(os.environ)
+    for k in _WORKER_THREADS:
+        env.setdefault(k, "1")
+    return env
+
+
 class _Zygote:
     """The launcher's end of the worker zygote (``python -m barlift.deploy.worker --zygote``)."""
 
@@ -151,6 +165,7 @@ class _Zygote:
         self.p = subprocess.Popen(
             [sys.executable, "-m", "barlift.deploy.worker", "--zygote", str(plan_file)],
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self.log, preexec_fn=set_parent_death_signal,
+            env=worker_env(),
         )
         self.children: dict[str, _ZygoteChild] = {}
         self.by_pid: dict[int, _ZygoteChild] = {}
@@ -487,7 +502,7 @@ class Launcher:
                 if zygote is not None:
                     zygote.spawn(proc, log)
                     continue
-                env = dict(os.environ)
+                env = worker_env()
                 children[proc] = subprocess.Popen(
                     [sys.executable, "-m", "barlift.deploy.worker", str(plan_file), proc],
                     stdout=open(log, "wb"), stderr=subprocess.STDOUT, env=env,  # noqa: SIM115

@@ -113,7 +113,7 @@ def quat_to_euler(q) -> tuple[float, float, float]:
 # numba versions (for njit kernels that emit ENU/FLU outputs, e.g. the X-Cell state). The
 # functions above stay the definition: each ``nb_*`` evaluates the same expression in the same
 # order, on scalars, and is tested against its definition for random inputs
-# (tests/test_frames_numba.py). Two definitions above go through numpy's BLAS, whose x86-64
+# (tests/test_perf_paths.py). Two definitions above go through numpy's BLAS, whose x86-64
 # OpenBLAS kernels fuse multiply-adds; the numba versions reproduce those fused operations
 # (:func:`nb_norm4`, :func:`nb_matvec3`), so on such machines they agree bit for bit, and to
 # rounding elsewhere.
@@ -234,3 +234,25 @@ def nb_yaw(psi):
 def nb_yaw_of_quaternion(w, x, y, z):
     """:func:`yaw_of_quaternion` on scalars."""
     return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+@_njit(cache=True)
+def nb_euler_to_quat(roll, pitch, yaw_):
+    """:func:`euler_to_quat` on scalars: [w, x, y, z] of z-y-x Euler angles."""
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw_ / 2), math.sin(yaw_ / 2)
+    return (
+        cr * cp * cy + sr * sp * sy,
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+    )
+
+
+@_njit(cache=True)
+def nb_quat_to_euler(w, x, y, z):
+    """:func:`quat_to_euler` on scalars: (roll, pitch, yaw) z-y-x Euler angles."""
+    roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
+    return roll, pitch, math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))

@@ -194,7 +194,12 @@ def test_mavproxy_routes_between_vehicle_and_ground_station(tmp_path):
         assert u.v == pytest.approx([0.5, 1.0, -0.2], abs=0.05)
         lp = got["LOCAL_POSITION_NED"][-1]
         assert [lp.vx, lp.vy, lp.vz] == pytest.approx([1.0, 0.5, 0.2], abs=0.05)
-        assert [lp.x, lp.y, lp.z] == pytest.approx([u.p[1], u.p[0], -u.p[2]], abs=0.1)
+        # the last relayed sample is as old as the stream period plus MAVProxy's relay: compare it
+        # with the vehicle's position at its own stamp (moving at the commanded velocity since)
+        age = rig.t - lp.time_boot_ms / 1000.0
+        assert 0.0 <= age < 1.0
+        p_then = np.array([u.p[1], u.p[0], -u.p[2]]) - age * np.array([u.v[1], u.v[0], -u.v[2]])
+        assert [lp.x, lp.y, lp.z] == pytest.approx(p_then, abs=0.05)
         assert veh.node.status()["commander"] == "mavlink" and veh.node.status()["peers"] == 1
         socks = proc_inet_sockets(proc.pid)
         assert len(socks) >= 3  # master client, out listener, out client

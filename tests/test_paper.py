@@ -1,7 +1,8 @@
 """The paper's scenario through the whole co-simulation (issue 7 acceptance, CI part).
 
 - The first 20 s, multi-process lockstep over Zenoh, recorded, is bit-identical to the same
-  run ``--inproc`` on every topic but ``node/*/status`` and ``run/meta``.
+  run ``--inproc`` on every topic but ``node/*/status`` and ``run/meta`` — with the scenario's
+  deployment (each helicopter with its autopilot in one process) and with one process per node.
 - The first 60 s pass both obstacle encounters (the moving obstacle near 7–11 s, the static
   one near 41–48 s) with the collision measure V < 0.1 and the UAV distance d in [3, 5] m for
   at least 95 % of the time — scored by ``barlift report`` from the recording alone, which
@@ -24,14 +25,17 @@ from tests.conftest import run
 def test_paper_20s_multiprocess_is_bit_identical_to_inproc(tmp_path):
     res_mp, p_mp = run("paper", tmp_path, name="mp", overrides=["run.duration=20.0"])
     assert res_mp.ok, res_mp.reason
+    res_pn, p_pn = run("paper", tmp_path, name="pn", overrides=["run.duration=20.0", "deploy.processes={}"])
+    assert res_pn.ok, res_pn.reason
     res_in, p_in = run("paper", tmp_path, name="in", overrides=["run.duration=20.0"], inproc=True)
     assert res_in.ok, res_in.reason
-    a, b = deterministic_view(p_mp), deterministic_view(p_in)
+    a, b, c = deterministic_view(p_mp), deterministic_view(p_in), deterministic_view(p_pn)
     for topic in ("uav/1/state", "payload/state", "controller/status", "ugv/2/state", "viz/scene", "env/wind"):
         assert topic in a and len(a[topic]) > 0, topic
-    assert set(a) == set(b)
+    assert set(a) == set(b) == set(c)
     for topic in a:
         assert a[topic] == b[topic], f"{topic} differs between multi-process and in-process"
+        assert c[topic] == b[topic], f"{topic} differs between one process per node and in-process"
 
 
 @pytest.fixture(scope="module")

@@ -45,6 +45,9 @@ def test_numba_frames_equal_the_definitions():
         assert _bits(F.nb_attitude(*q)) == _bits(F.attitude(q))
         assert _bits(F.nb_quat_mul(*q, *q[::-1])) == _bits(F.quat_mul(q, q[::-1]))
         assert _bits(F.nb_yaw(F.nb_yaw_of_quaternion(*q))) == _bits(F.yaw(F.yaw_of_quaternion(q)))
+        e = F.quat_to_euler(q)
+        assert _bits(F.nb_quat_to_euler(*q)) == _bits(e)
+        assert _bits(F.nb_euler_to_quat(*e)) == _bits(F.euler_to_quat(*e))
         # through numpy's BLAS: to rounding
         R = F.quat_to_matrix(q)
         Rn = F.nb_quat_to_matrix(*q)

@@ -284,3 +284,101 @@ def test_state_attach_point_velocity_and_acceleration():
     q.step(h, act, f, wind)
     fd = (np.array(q.state()["velocity"]) - v0) / h
     assert np.allclose(fd, s["acceleration"], rtol=1e-3, atol=1e-4)
+
+
+# ------------------------------------------- external-force observer, moment feed-forward, 2-DOF
+def hover_under(cas, force, t_on=1.0, T=3.0, rho=1.151, g=9.7917):
+    """Hover on a zero command; ``force`` (3,) world N at the attach point from ``t_on``.
+    Returns (t, positions, observer estimates or None, attitude-target errors in rad)."""
+    p = QuadParams()
+    q = Quad(p, rho=rho, g=g, position=[0.0, 0.0, 10.0], velocity=[0.0, 0.0, 0.0], yaw=0.4, attach_offset=0.25)
+    a = QuadAdaptation(cas, p, rho=rho, g=g)
+    f_on = np.asarray(force, dtype=float)
+    ts, ps, fo, att = [], [], [], []
+    for k in range(round(T / AP_DT)):
+        t = k * AP_DT
+        act, tgt = a.update(AP_DT, np.zeros(4), q.state())
+        f = f_on if t >= t_on - 1e-9 else np.zeros(3)
+        for _ in range(round(AP_DT / UAV_DT)):
+            q.step(UAV_DT, act, f, None)
+        s = q.state()
+        ts.append(t + AP_DT)
+        ps.append(s["position"])
+        fo.append(None if a.f_obs is None else a.f_obs.copy())
+        qd, qm = np.array(tgt["quaternion"]), np.array(s["quaternion"])
+        att.append(2.0 * math.acos(min(1.0, abs(float(qd @ qm)))))
+    return np.array(ts), np.array(ps), fo, np.array(att)
+
+
+def test_observer_takes_a_vertical_load_step_within_its_time_constant():
+    """The residual m a − T R ẑ + m g ẑ (+ modelled drag) is the external force itself, so the
+    estimate is the step through the first-order lag τ: 1 − e⁻¹ of it one τ after the step (the
+    step reaches the estimate with at most one 5 ms update of delay: ±25·e⁻¹·0.005/0.1 ≈ 0.5 N,
+    plus ≲ 0.5 N for the mean-rotor-speed thrust). The force left uncompensated is the step
+    through the observer lag τ, the motor lag τ_m and one update Δt in series, an impulse
+    F (τ + τ_m + Δt): the vertical velocity loop (k_v = 3/s) turns it into a sag of at most
+    F (τ + τ_m + Δt) / (m k_v) ≈ 0.16 m, against ≈ 1.1 m with the integrator alone."""
+    tau, load = 0.1, 25.0
+    cas = QuadCascadeParams(load_observer_tau=tau)
+    t, p, fo, _ = hover_under(cas, [0.0, 0.0, -load])
+    i1 = np.argmin(np.abs(t - (1.0 + tau)))
+    i5 = np.argmin(np.abs(t - (1.0 + 5 * tau)))
+    assert fo[i1][2] == pytest.approx(-load * (1.0 - math.exp(-1.0)), abs=1.0)
+    assert fo[i5][2] == pytest.approx(-load, abs=0.5)
+    assert fo[-1][2] == pytest.approx(-load, abs=0.1)
+    sag = 10.0 - p[:, 2].min()
+    bound = load * (tau + QuadParams().motor_time_constant + AP_DT) / (QuadParams().mass * cas.k_v[2])
+    _, p0, _, _ = hover_under(QuadCascadeParams(), [0.0, 0.0, -load])
+    sag0 = 10.0 - p0[:, 2].min()
+    print(f"observer tau = {tau} s: estimate {fo[i1][2]:.2f} N at 1 tau, sag {sag:.3f} m "
+          f"(bound {bound:.3f} m; integrator only: {sag0:.3f} m)")
+    assert sag < bound
+    assert sag < 0.2 * sag0
+    # 'vertical' leaves the horizontal hint alone; 'all' estimates the horizontal force as well
+    cas = QuadCascadeParams(load_observer_tau=tau, load_observer_axes="all")
+    _, _, fo, _ = hover_under(cas, [4.0, -3.0, -load])
+    assert np.allclose(fo[-1], [4.0, -3.0, -load], atol=0.3)
+
+
+def test_moment_feedforward_keeps_the_attitude_under_a_side_pull():
+    """A side pull F at the attach point (0.25 m below the g.c.) is a moment 0.25 F: without its
+    feed-forward the attitude loop holds it on an attitude error ≈ 0.25 F / (J k_att k_rate)
+    (≈ 0.07 rad for 6 N, until the rate integrator takes it), which tilts the thrust against
+    the pull (the vehicle is held stiff against the cable). With the observed force's moment fed
+    forward only the part the observer has not yet taken (a torque decaying with τ = 0.05 s,
+    shorter than the attitude loop's ≈ 0.1 s) is left: a peak less than half, and a second after
+    the pull, when the observer has converged, a small fraction of the error without it."""
+    F = 6.0
+    kw = dict(load_observer_tau=0.05, load_observer_axes="vertical")
+    t, _, _, att0 = hover_under(QuadCascadeParams(**kw), [F, 0.0, 0.0], T=2.0)
+    _, _, _, att1 = hover_under(QuadCascadeParams(moment_feedforward=True, **kw), [F, 0.0, 0.0], T=2.0)
+    late = t >= 1.9
+    c = QuadCascadeParams()
+    est = 0.25 * F / (QuadParams().inertia[1] * c.k_att[1] * c.k_rate[1])
+    print(f"side pull {F} N: max attitude error {att0.max():.4f} rad without, {att1.max():.4f} rad with "
+          f"the moment feed-forward (estimate {est:.4f} rad)")
+    assert att0.max() == pytest.approx(est, rel=0.5)
+    assert att1.max() < 0.5 * att0.max()
+    assert att1[late].max() < 0.25 * att0[late].max()
+
+
+def test_two_dof_reference_model_keeps_the_integrators_off_a_step():
+    """With ``ref_tau_h`` the horizontal integrators see (lagged command − velocity): on a command
+    step they wind up far less (overshoot below the plain PI's) and the step still settles."""
+    p = QuadParams()
+    res = {}
+    for tau in (0.0, 0.8):
+        q = Quad(p, rho=1.151, g=9.7917, position=[0.0, 0.0, 10.0], velocity=[0.0, 0.0, 0.0], yaw=0.7,
+                 attach_offset=0.25)
+        a = QuadAdaptation(QuadCascadeParams(ref_tau_h=tau), p, rho=1.151, g=9.7917)
+        vs = []
+        for _ in range(round(8.0 / AP_DT)):
+            act, _ = a.update(AP_DT, np.array([0.0, 2.0, 0.0, 0.0]), q.state())
+            for _ in range(round(AP_DT / UAV_DT)):
+                q.step(UAV_DT, act)
+            vs.append(q.state()["velocity"])
+        vs = np.array(vs)
+        res[tau] = (vs[:, 1].max() / 2.0 - 1.0, vs[-1])
+    print(f"2 m/s step overshoot: plain PI {100 * res[0.0][0]:.1f} %, 2-DOF {100 * res[0.8][0]:.1f} %")
+    assert res[0.8][0] < res[0.0][0]
+    assert np.allclose(res[0.8][1], [0.0, 2.0, 0.0], atol=0.05)

@@ -1,4 +1,4 @@
-"""The shipped multi-host Zenoh configs load, and keep multicast scouting off."""
+"""The shipped multi-host Zenoh configs load, and keep multicast scouting off; worker environment."""
 
 from importlib import resources
 
@@ -13,3 +13,16 @@ def test_multihost_configs_load(name):
     cfg = effective(make_config(config_file=str(path)))
     assert cfg["scouting"]["multicast"]["enabled"] is False
     assert cfg["connect"]["endpoints"]
+
+
+def test_worker_processes_get_one_blas_thread_unless_set(monkeypatch):
+    """Workers run small matrices: their BLAS/OpenMP pools default to one thread (a pool per
+    process on a 2-core machine only contends); an explicit setting is kept."""
+    from barlift.deploy.launcher import worker_env
+
+    for k in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        monkeypatch.delenv(k, raising=False)
+    monkeypatch.setenv("OMP_NUM_THREADS", "3")
+    env = worker_env()
+    assert env["OPENBLAS_NUM_THREADS"] == "1" and env["MKL_NUM_THREADS"] == "1"
+    assert env["OMP_NUM_THREADS"] == "3"
