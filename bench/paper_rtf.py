@@ -12,8 +12,8 @@
 2. ``--profile``: where the time goes, from the nodes' own ``node/NAME/status`` figures in each
    recording (``wall_per_step`` × ``steps`` = time inside ``Node.step``): physics (the uav and
    payload nodes), the adaptation stage (autopilot nodes), the controller, the other nodes (env,
-   ugvs, viz); and, in-process, the recorder (time inside ``Recorder.put``) and the bus/engine (the
-   rest of the wall time). Multi-process, each node's step time is shown against the wall time:
+   ugvs, viz); and, in-process, the recorder (time the nodes' process spends handing samples to
+   it; the recorder process's own CPU time beside) and the bus/engine (the rest of the wall time). Multi-process, each node's step time is shown against the wall time:
    the rest of its process's time is waiting for inputs and the Zenoh hops.
 3. ``--exchange``: convergence study of the UAV <-> payload exchange period (the ``period`` of
    nodes uav1, uav2 and payload), in-process lockstep (the same results as multi-process) over
@@ -81,7 +81,8 @@ def run_once(overrides: list[str], inproc: bool, record: str, time_recorder: boo
     res = la.run()
     wall = time.perf_counter() - t0
     return {"ok": res.ok, "reason": res.reason, "sim": res.sim_time, "wall": wall,
-            "rtf": res.sim_time / wall if wall > 0 else 0.0, "recorder": rec_time[0], "path": record}
+            "rtf": res.sim_time / wall if wall > 0 else 0.0, "recorder": rec_time[0], "path": record,
+            "recorder_cpu": float(getattr(la.recorder, "cpu_time", 0.0))}
 
 
 def node_times(path: str) -> dict[str, tuple[int, float]]:
@@ -116,7 +117,12 @@ def profile_table(label: str, run: dict, inproc: bool) -> str:
     if inproc:
         rec = run["recorder"]
         rest = wall - used - rec
-        lines.append(f"  {'recorder':12s} {rec:8.2f} {100 * rec / wall:6.1f}%   (Recorder.put: decode, JSON, MCAP)")
+        child = run.get("recorder_cpu", 0.0)
+        what = ("filter + batches to the recorder process" if child else "Recorder.put: decode, JSON, MCAP")
+        lines.append(f"  {'recorder':12s} {rec:8.2f} {100 * rec / wall:6.1f}%   ({what})")
+        if child:
+            lines.append(f"  {'(rec. proc.)':12s} {child:8.2f} {100 * child / wall:6.1f}%   (CPU of the recorder process, "
+                         "on the other core: decode, JSON, MCAP)")
         lines.append(f"  {'bus/engine':12s} {rest:8.2f} {100 * rest / wall:6.1f}%   (the rest: encode, deliver, decode, "
                      "scheduling, start-up)")
     else:

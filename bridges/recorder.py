@@ -101,6 +101,46 @@ class FastMessages:
             self.finish_chunk()
 
 
+class RecordFilter:
+    """Which samples a run records: every sporadic topic, ``node/*/status`` and ``run/events``,
+    and the periodic topics selected for recording at their record period (``[record]``)."""
+
+    def __init__(self, plan: Plan):
+        self.plan = plan
+        # topic -> what `wants` needs (see _want_entry), built on first use
+        self._want: dict[str, object] = {}
+
+    def _want_entry(self, topic: str):
+        """What :meth:`wants` needs for ``topic``: False (never), True (always), or, for a
+        recorded periodic topic, (L, pp, rp, table): producer period pp, record period rp and the
+        residue table of :func:`needed` over [0, L), L = lcm(pp, rp), in steps of pp."""
+        if topic.startswith("_"):
+            return False
+        if topic.startswith("node/") or topic == "run/events":
+            return True
+        rp = self.plan.record.get(topic)
+        if rp is None:
+            # sporadic topics are recorded; produced topics only if selected for recording
+            return topic not in self.plan.producers
+        pp = self.plan.producers[topic][1]
+        L = math.lcm(pp, rp)
+        tbl = tuple(needed(k * pp, pp, rp) for k in range(L // pp)) if L // pp <= 1 << 16 else None
+        return L, pp, rp, tbl
+
+    def wants(self, topic: str, stamp: int | None) -> bool:
+        e = self._want.get(topic)
+        if e is None:
+            e = self._want[topic] = self._want_entry(topic)
+        if e is True or e is False:
+            return e
+        if stamp is None:
+            return True
+        L, pp, rp, tbl = e
+        if tbl is not None and stamp % pp == 0:
+            return tbl[(stamp % L) // pp]
+        return needed(stamp, pp, rp)
+
+
 class Recorder:
     """Writes a run to MCAP. ``put`` may be called from any thread."""
 
@@ -125,8 +165,7 @@ class Recorder:
         self._wm = -1
         self._wm_count = 0
         self._recompute_watermark()
-        # topic -> what `wants` needs (see _want_entry), built on first use
-        self._want: dict[str, object] = {}
+        self._filter = RecordFilter(plan)
         self.closed = False
         self.count = 0
         #: latest decoded controller/status (for progress display)
@@ -163,35 +202,9 @@ class Recorder:
             self.count += 1
 
     # -- input -----------------------------------------------------------------------------
-    def _want_entry(self, topic: str):
-        """What :meth:`wants` needs for ``topic``: False (never), True (always), or, for a
-        recorded periodic topic, (L, pp, rp, table): producer period pp, record period rp and the
-        residue table of :func:`needed` over [0, L), L = lcm(pp, rp), in steps of pp."""
-        if topic.startswith("_"):
-            return False
-        if topic.startswith("node/") or topic == "run/events":
-            return True
-        rp = self.plan.record.get(topic)
-        if rp is None:
-            # sporadic topics are recorded; produced topics only if selected for recording
-            return topic not in self.plan.producers
-        pp = self.plan.producers[topic][1]
-        L = math.lcm(pp, rp)
-        tbl = tuple(needed(k * pp, pp, rp) for k in range(L // pp)) if L // pp <= 1 << 16 else None
-        return L, pp, rp, tbl
-
     def wants(self, topic: str, stamp: int | None) -> bool:
-        e = self._want.get(topic)
-        if e is None:
-            e = self._want[topic] = self._want_entry(topic)
-        if e is True or e is False:
-            return e
-        if stamp is None:
-            return True
-        L, pp, rp, tbl = e
-        if tbl is not None and stamp % pp == 0:
-            return tbl[(stamp % L) // pp]
-        return needed(stamp, pp, rp)
+        """Is this sample recorded (:class:`RecordFilter`)?"""
+        return self._filter.wants(topic, stamp)
 
     def put(self, topic: str, stamp: int | None, data: bytes) -> None:
         """A sample arrived (bus bytes)."""
@@ -275,3 +288,141 @@ def msgspec_decode_meta(data: bytes):
     import msgspec
 
     return msgspec.msgpack.decode(data, type=messages.RunMeta)
+
+
+class RecorderProcess:
+    """A :class:`Recorder` in a child process, for in-process runs: the nodes' process only
+    filters the samples (:meth:`Recorder.wants`, the same rule) and sends them in batches over a
+    pipe; the child decodes, encodes JSON, compresses and writes — on the other core. The child
+    receives exactly the samples, in exactly the order, that a :class:`Recorder` in the same
+    process would (so the file is the same, byte for byte, but for the start time in run/meta).
+
+    Same interface as :class:`Recorder` for the launcher: :meth:`put`, :attr:`last_status`,
+    :meth:`close` (sends the run's final end, waits for the child to finish the file; idempotent;
+    raises :class:`RuntimeError` if the child failed). The child ignores SIGINT/SIGTERM (a Ctrl-C
+    reaches the whole process group: the parent decides when the run ends) and finishes the
+    file when the pipe closes, also if the parent dies. ``cpu_time``: the child's CPU time (s)
+    once closed."""
+
+    BATCH = 512
+
+    def __init__(self, path: str | Path, plan: Plan, meta: messages.RunMeta):
+        import multiprocessing as mp
+
+        import msgspec
+
+        self._enc = msgspec.msgpack.Encoder()
+        self.plan = plan
+        self._filter = RecordFilter(plan)
+        ctx = mp.get_context("fork")
+        r, self._conn = ctx.Pipe(duplex=False)
+        self._res, res_w = ctx.Pipe(duplex=False)
+        self.proc = ctx.Process(target=_recorder_child, args=(r, res_w, str(path), plan, meta, (self._conn, self._res)),
+                                daemon=True, name="barlift-recorder")
+        self.proc.start()
+        r.close()
+        res_w.close()
+        self._buf: list = []
+        self._status: bytes | None = None
+        self.closed = False
+        self.cpu_time = 0.0
+        self.count = 0
+
+    def put(self, topic: str, stamp: int | None, data: bytes) -> None:
+        """A sample arrived (bus bytes)."""
+        if self.closed or not self._filter.wants(topic, stamp):
+            return
+        if topic == "controller/status":
+            self._status = data
+        self._buf.append((topic, stamp, data))
+        if len(self._buf) >= self.BATCH:
+            self._send()
+
+    def _send(self) -> None:
+        if self._buf:
+            batch, self._buf = self._buf, []
+            try:
+                self._conn.send_bytes(self._enc.encode(batch))
+            except OSError as e:
+                raise RuntimeError(f"the recorder process stopped ({e}); see its error above") from e
+
+    @property
+    def last_status(self):
+        """The latest ``controller/status`` sent to the recorder (decoded), for progress."""
+        try:
+            return None if self._status is None else codec.decode("controller/status", self._status)
+        except codec.DecodeError:
+            return None
+
+    def close(self) -> None:
+        if self.closed:
+            return
+        self.closed = True
+        err = None
+        try:
+            self._send()
+            self._conn.send_bytes(self._enc.encode({"end": self.plan.end}))
+        except (OSError, RuntimeError) as e:
+            err = e
+        finally:
+            self._conn.close()
+        self.proc.join(120.0)
+        if self.proc.is_alive():  # pragma: no cover - a stuck writer
+            self.proc.kill()
+            self.proc.join()
+        try:
+            res = self._res.recv() if self._res.poll(1.0) else {}
+        except (EOFError, OSError):
+            res = {}
+        self._res.close()
+        self.cpu_time = float(res.get("cpu", 0.0))
+        self.count = int(res.get("count", 0))
+        if self.proc.exitcode != 0 or err is not None or "error" in res:
+            raise RuntimeError(f"recording failed: {res.get('error') or err or f'exit code {self.proc.exitcode}'}")
+
+
+def _recorder_child(conn, res, path: str, plan: Plan, meta, parent_ends=()) -> None:
+    """The recorder process: put every batch into a :class:`Recorder` until the end message
+    (or the pipe closes), then close the file; report CPU time and message count.
+    ``parent_ends``: the parent's ends of the pipes, inherited by the fork, closed here (else
+    the pipe would never close when the parent dies)."""
+    import signal
+    import time
+
+    import msgspec
+
+    for c in parent_ends:
+        c.close()
+    for s in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(s, signal.SIG_IGN)
+    out: dict = {}
+    rec = None
+    try:
+        rec = Recorder(path, plan, meta)
+        dec = msgspec.msgpack.Decoder()
+        while True:
+            try:
+                b = conn.recv_bytes()
+            except EOFError:
+                break
+            m = dec.decode(b)
+            if isinstance(m, dict):
+                plan.end = int(m["end"])
+                break
+            put = rec.put
+            for topic, stamp, data in m:
+                put(topic, stamp, data)
+    except BaseException as e:  # noqa: BLE001 - reported to the parent, the file still closed
+        out["error"] = f"{type(e).__name__}: {e}"
+    finally:
+        if rec is not None:
+            try:
+                rec.close()
+                out["count"] = rec.count
+            except Exception as e:  # noqa: BLE001
+                out.setdefault("error", f"{type(e).__name__}: {e}")
+        out["cpu"] = time.process_time()
+        try:
+            res.send(out)
+        except OSError:
+            pass

@@ -7,7 +7,8 @@ liveliness token is up and the start barrier has passed, sends ``start`` and the
 progress (sim time, real-time factor, stage), child processes and liveliness tokens. A node
 whose process exits or whose token disappears before it reported ``done`` stops the run within
 ``[deploy] loss_timeout`` (1 s by default), is named in the error, and the exit status is
-non-zero. The recorder lives in the launcher's process and is closed on every exit path.
+non-zero. The recorder lives in the launcher's process (in-process runs: in a child process of
+it, :class:`barlift.bridges.recorder.RecorderProcess`) and is closed on every exit path.
 Ctrl-C (SIGINT) and SIGTERM stop everything the same way. No worker outlives the launcher
 (parent-death signal) and no Zenoh shared-memory segment created by the run is left behind.
 """
@@ -259,11 +260,18 @@ class Launcher:
         return RunMeta(scenario=self.text, seed=self.sc.run.seed, version=barlift.__version__, mode=self.mode,
                        started=_dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"), run_id=self.run_id)
 
-    def _open_recorder(self):
-        if self.record_path:
-            from barlift.bridges.recorder import Recorder
+    def _in_process(self) -> bool:
+        return set(self.procs) == {LAUNCHER} and not self.external
 
-            self.recorder = Recorder(self.record_path, self.plan, self._meta())
+    def _open_recorder(self):
+        """The recorder: in the launcher's process for multi-process runs (its samples arrive over
+        Zenoh), in a child process for in-process runs (``BARLIFT_RECORDER_PROCESS=0``: in the
+        launcher's process too), so that the nodes' process does not also encode and write."""
+        if self.record_path:
+            from barlift.bridges.recorder import Recorder, RecorderProcess
+
+            child = self._in_process() and os.environ.get("BARLIFT_RECORDER_PROCESS", "1") != "0"
+            self.recorder = (RecorderProcess if child else Recorder)(self.record_path, self.plan, self._meta())
 
     def _on_event(self, ev: RunEvent) -> None:
         with self.lock:
@@ -296,7 +304,7 @@ class Launcher:
         self._open_recorder()
         t_wall0 = time.time()
         try:
-            if set(self.procs) == {LAUNCHER} and not self.external:
+            if self._in_process():
                 res = self._run_inproc()
             else:
                 res = self._run_multiprocess()

@@ -84,6 +84,39 @@ def test_sigint_of_the_launcher_closes_a_readable_recording(tmp_path):
     assert rec["run/meta"][0]["mode"] == "lockstep"
 
 
+@pytest.mark.parametrize("how", ["ctrl-c", "sigkill"])
+def test_inproc_run_stopped_keeps_a_readable_recording(tmp_path, how):
+    """In-process runs record in a child process (RecorderProcess). Ctrl-C reaches the whole
+    process group: the child ignores it and the launcher closes the file; if the launcher is
+    killed outright, the child sees the pipe close and still finishes the file."""
+    path = tmp_path / f"{how}.mcap"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "barlift", "run", "toy", "--inproc", "--duration", "60", "--rt-factor", "5",
+         "--record", str(path), "--quiet"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True,
+    )
+    time.sleep(4.0)
+    if how == "ctrl-c":
+        os.killpg(proc.pid, signal.SIGINT)  # what a terminal's Ctrl-C does
+    else:
+        os.kill(proc.pid, signal.SIGKILL)  # the launcher alone
+    out, err = proc.communicate(timeout=30)
+    assert proc.returncode != 0
+    if how == "ctrl-c":
+        assert b"interrupted" in err
+    deadline = time.monotonic() + 20.0
+    rec = None
+    while time.monotonic() < deadline:  # sigkill: the orphaned recorder finishes on its own
+        try:
+            rec = read_json(path)
+            break
+        except Exception:  # noqa: BLE001 - not finished yet
+            time.sleep(0.2)
+    assert rec is not None, "recording not readable"
+    assert len(rec["toy/state"]) > 10
+    assert rec["run/meta"][0]["mode"] == "lockstep"
+
+
 def test_malformed_messages_are_dropped_and_counted(tmp_path):
     launcher, path = _launcher(tmp_path, ["run.duration=12.0", 'run.run_id="badmsg"'])
     launcher.rt_factor = 3.0
