@@ -97,11 +97,19 @@ class AutopilotNode(Node):
         nd = getattr(self.scenario, "nodes", {}).get(self.name)
         return float(nd.period) if nd is not None and nd.period else self.default_period
 
+    def warmup(self) -> None:
+        """Build the adaptation stage (trim table) and load its compiled step (numba cache) on a
+        throw-away copy, before t = 0."""
+        self.adaptation = make_adaptation(self.cfg, self.scenario.env)
+        st0 = make_vehicle(self.cfg, self.scenario.env).state()
+        copy.deepcopy(self.adaptation).update(self._period(), self._zero, st0)
+
     def initial(self):
         from barlift.sims.payload_node import initial_load
 
         env = self.scenario.env
-        self.adaptation = make_adaptation(self.cfg, env)
+        if self.adaptation is None:  # else built, untouched, by warmup()
+            self.adaptation = make_adaptation(self.cfg, env)
         load = initial_load(self.scenario)
         load = None if load is None else load[self.index - 1]
         self.f_ff = load if self.load_ff else None
@@ -111,7 +119,7 @@ class AutopilotNode(Node):
         return self._messages(*self._last)
 
     def step(self, t, dt, inputs):
-        if self.adaptation is None:
+        if self._last is None:
             self.initial()
         st = inputs.get(self.state_topic)
         if st is not None:

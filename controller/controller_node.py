@@ -146,6 +146,20 @@ class ControllerNode(Node):
         )
         return res
 
+    def warmup(self) -> None:
+        """Load the compiled task and null-space kernels (numba cache) once, before t = 0: on the
+        paper's geometry, without touching the controller's state."""
+        from barlift.controller import nullspace as ns
+
+        q = np.array([0.0, -2.0, 18.0, 0.0, 0.0, 2.0, 18.0, 0.0])
+        ends = np.array([[0.0, -1.0, 14.0], [0.0, 1.0, 14.0]])
+        f = tk.formation(q)
+        bar = tk.bar_model(q, 0.0, 0.0, self.geom, "exact", f)
+        tk.sway_offset(q, ends, self.geom, f, np.zeros((2, 3)), np.zeros(8))
+        J = np.vstack([f.J_d, f.J_gamma1, bar.J_l[2]])
+        ns.navigation_law([(f.J_d[None, :], np.zeros(1)), (J, np.zeros(3)), (J, np.zeros(3)), (tk.J4, np.zeros(2))])
+        ns.solve_block(np.eye(4), np.zeros(4))
+
     def initial(self):
         return self._outputs(self.ctl.hold_output(0.0, IDLE), IDLE)
 

@@ -35,6 +35,11 @@ def cmd_check(args) -> int:
     print(f"{args.scenario or 'paper'}: valid; {len(nodes)} nodes, {sc.run.duration} s {sc.run.mode}")
     for name, n in nodes.items():
         print(f"  {name:12s} {type(n).__name__:22s} {periods[name] * 1000:7.1f} ms  in: {', '.join(n.inputs) or '-'}")
+    from .build import LAUNCHER, process_map
+
+    procs = {p: ns for p, ns in process_map(sc, list(nodes), False).items() if ns or p != LAUNCHER}
+    print(f"  processes ({len(procs)} + the launcher's recorder): "
+          + "; ".join(p if ns == [p] else f"{p} = {', '.join(ns)}" for p, ns in procs.items()))
     return 0
 
 
