@@ -123,7 +123,10 @@ def run_worker(plan_doc: dict, proc: str) -> int:
     done_pub = session.declare_publisher(key(run_id, f"_ctl/done/{proc}"))
     try:
         barrier = Barrier(session, run_id, proc, list(plan_doc["processes"]))
-        barrier.wait(plan_doc.get("start_timeout", 60.0), abort=lambda: engine.abort_reason is not None)
+        try:
+            barrier.wait(plan_doc.get("start_timeout", 60.0), abort=lambda: engine.abort_reason is not None)
+        except RuntimeError:
+            raise Abort(f"{engine.abort_reason} (before the start)") from None
         while not start.wait(0.05):
             if engine.abort_reason:
                 raise Abort(engine.abort_reason)
