@@ -45,6 +45,11 @@ def cmd_check(args) -> int:
 
 def cmd_run(args) -> int:
     sc, text = _load(args)
+    bad = [n for n in args.external or [] if n not in sc.nodes]
+    if bad or (args.external and args.inproc):
+        print(f"barlift: --external {bad or args.external}: " + (f"not nodes of the scenario (nodes: {sorted(sc.nodes)})"
+              if bad else "external nodes need a multi-process run (not --inproc)"), file=sys.stderr)
+        return 2
     from .launcher import run_scenario
 
     record = args.record
@@ -53,7 +58,7 @@ def cmd_run(args) -> int:
         tmp = tempfile.TemporaryDirectory(prefix="barlift-run-")
         record = str(Path(tmp.name) / "run.mcap")
     res = run_scenario(sc, text, record=record, inproc=args.inproc, rt_factor=args.rt_factor or 0.0,
-                       quiet=args.quiet)
+                       quiet=args.quiet, external=args.external)
     print(f"\nrun {res.run_id}: {'completed' if res.ok else 'FAILED'}: sim {res.sim_time:.2f} s in "
           f"{res.wall_time:.2f} s wall ({res.rtf:.2f}x real time)", file=sys.stderr)
     if not res.ok:
@@ -90,25 +95,46 @@ def cmd_replay(args) -> int:
 
 
 def cmd_node(args) -> int:
+    """One node of a running multi-process run, started by hand (another host, a debugger): it
+    asks the launcher for the run's scenario and process map (``_ctl/plan``), then runs as a
+    worker process named ``external-NAME`` (start barrier, lockstep, liveliness, done)."""
     import json
+    import time
 
-    from .build import make_plan
+    import zenoh
+
+    from barlift.bus.session import key, make_config
+
     from .worker import run_worker
 
-    sc, text = _load(args)
-    make_plan(sc)
-    doc = {
-        "run_id": args.run_id,
-        "scenario": text,
-        "processes": {f"external-{args.name}": [args.name]},
-        "connect": [args.connect] if args.connect else [],
-        "zenoh_config": args.zenoh_config,
-        "shm": sc.deploy.shm,
-        "mode": sc.run.mode,
-    }
-    if args.everyone:
-        doc["processes"].update({p: [] for p in json.loads(args.everyone)})
-    return run_worker(doc, f"external-{args.name}")
+    cfg = make_config(connect=[args.connect] if args.connect else [], config_file=args.zenoh_config or None)
+    doc = None
+    deadline = time.monotonic() + args.timeout
+    with zenoh.open(cfg) as session:
+        while doc is None and time.monotonic() < deadline:
+            for reply in session.get(key(args.run_id, "_ctl/plan"), timeout=1.0):
+                if reply.ok is not None:
+                    doc = json.loads(reply.ok.payload.to_bytes())
+                    break
+            else:
+                time.sleep(0.2)
+    if doc is None:
+        print(f"error: no launcher of run {args.run_id!r} answered within {args.timeout:g} s"
+              + (f" at {args.connect}" if args.connect else ""), file=sys.stderr)
+        return 2
+    proc = f"external-{args.name}"
+    if proc not in doc["processes"]:
+        ext = sorted(p[len("external-"):] for p in doc["processes"] if p.startswith("external-"))
+        print(f"error: run {args.run_id!r} does not wait for an external node {args.name!r} (it waits for {ext})",
+              file=sys.stderr)
+        return 2
+    if args.scenario:  # a scenario given here must be the run's
+        _, text = _load(args)
+        if scn.load(text=text)[0] != scn.load(text=doc["scenario"])[0]:
+            print(f"error: scenario {args.scenario!r} differs from the one run {args.run_id!r} runs", file=sys.stderr)
+            return 2
+    doc.update(run_id=args.run_id, connect=[args.connect] if args.connect else [], zenoh_config=args.zenoh_config)
+    return run_worker(doc, proc)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -128,6 +154,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--duration", type=float)
     p.add_argument("--rt-factor", type=float, default=0.0, help="pace lockstep to X times real time")
     p.add_argument("--quiet", action="store_true")
+    p.add_argument("--external", action="append", metavar="NODE",
+                   help="do not start this node: wait for it to be started by hand (barlift node NODE ...)")
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("check", help="validate a scenario")
@@ -154,7 +182,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--run-id", required=True)
     p.add_argument("--connect", help="launcher endpoint, e.g. tcp/127.0.0.1:7447")
     p.add_argument("--zenoh-config")
-    p.add_argument("--everyone", help=argparse.SUPPRESS)
+    p.add_argument("--timeout", type=float, default=60.0, help="how long to look for the launcher, s")
     p.set_defaults(func=cmd_node)
 
     args = ap.parse_args(argv)

@@ -244,7 +244,13 @@ class Launcher:
         self.zenoh_config = zenoh_config or sc.deploy.zenoh_config or None
         self.run_id = sc.run.run_id or secrets.token_hex(4)
         self.plan, self.nodes, _ = make_plan(sc)
-        self.procs = process_map(sc, list(self.nodes), inproc)
+        unknown = [n for n in self.external if n not in self.nodes]
+        if unknown:
+            raise ValueError(f"external node(s) {unknown}: not nodes of the scenario (nodes: {sorted(self.nodes)})")
+        if self.external and inproc:
+            raise ValueError("external nodes need a multi-process run (not --inproc)")
+        #: processes started here (external nodes are started by hand, `barlift node`)
+        self.procs = process_map(sc, [n for n in self.nodes if n not in self.external], inproc)
         self.events: list[RunEvent] = []
         self.stage = ""
         self.lock = threading.Lock()
@@ -373,7 +379,8 @@ class Launcher:
         node_proc = {n: p for p, ns in self.procs.items() for n in ns}
         for n in self.external:
             node_proc[n] = f"external-{n}"
-        everyone = sorted(set(self.procs) | {f"external-{n}" for n in self.external})
+        all_procs = {**{p: ns for p, ns in self.procs.items()}, **{f"external-{n}": [n] for n in self.external}}
+        everyone = sorted(all_procs)
         local_nodes = [self.nodes[n] for n in self.procs.get(LAUNCHER, [])]
         engine = None
         prog = Progress(self.sc.run.duration, self.quiet)
@@ -443,6 +450,21 @@ class Launcher:
             session.liveliness().declare_subscriber(key(run_id, "_alive/*"), on_alive, history=True),
         ]
         ctl = session.declare_publisher(key(run_id, "_ctl/run"))
+        # what an external node (`barlift node NAME --run-id ... --connect ...`) asks for: the
+        # run's resolved scenario and process map (it takes part in the start barrier with them)
+        run_doc = json.dumps({
+            "scenario": self.text, "mode": self.mode, "rt_factor": self.rt_factor, "shm": self.sc.deploy.shm,
+            "start_timeout": self.sc.deploy.start_timeout,
+            "processes": all_procs,
+        }).encode()
+
+        def on_plan_query(q) -> None:
+            try:
+                q.reply(q.key_expr, run_doc)
+            except Exception:  # noqa: BLE001 - a failed reply must not kill the Zenoh thread
+                pass
+
+        subs.append(session.declare_queryable(key(run_id, "_ctl/plan"), on_plan_query))
         token = session.liveliness().declare_token(key(run_id, f"_alive/{LAUNCHER_TOKEN}"))
         if local_nodes:
             for n in local_nodes:
@@ -466,7 +488,8 @@ class Launcher:
         plan_doc = {
             "run_id": run_id,
             "scenario": self.text,
-            "processes": {p: ns for p, ns in self.procs.items()},
+            # every process of the run, the external ones too: the start barrier waits for all
+            "processes": all_procs,
             "connect": connect,
             "shm": self.sc.deploy.shm,
             "mode": self.mode,
@@ -524,7 +547,7 @@ class Launcher:
                 children.update(zygote.children)
             if self.external and not self.quiet:
                 print(f"waiting for external nodes {self.external}: start each with\n"
-                      f"  barlift node NAME SCENARIO --run-id {run_id} --connect {endpoint}", file=sys.stderr)
+                      f"  barlift node NAME --run-id {run_id} --connect {endpoint}", file=sys.stderr, flush=True)
             barrier = Barrier(session, run_id, LAUNCHER, everyone)
 
             def dead_child():
