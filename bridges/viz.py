@@ -79,9 +79,11 @@ def _vec3(v: Sequence[float]) -> dict:
 
 def _unit_q(q_wxyz: Sequence[float]) -> np.ndarray:
     """Normalised ``[w, x, y, z]`` (identity when zero or non-finite)."""
-    q = np.asarray(q_wxyz, dtype=float)
-    n = float(np.linalg.norm(q)) if np.all(np.isfinite(q)) else 0.0
-    return q / n if n > 1e-12 else np.array([1.0, 0.0, 0.0, 0.0])
+    w, x, y, z = (float(c) for c in q_wxyz)
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    if not (math.isfinite(n) and n > 1e-12):
+        return np.array([1.0, 0.0, 0.0, 0.0])
+    return np.array([w / n, x / n, y / n, z / n])
 
 
 def _quat(q_wxyz: Sequence[float]) -> dict:
@@ -128,8 +130,17 @@ def line_strip(points, color, thickness: float = 0.03) -> dict:
     """``foxglove.LinePrimitive`` of type LINE_STRIP (0) through ``points`` (world, m; a point may
     also be given as its ``foxglove.Point3`` dict, e.g. one converted once and kept)."""
     return {"type": 0, "pose": IDENTITY_POSE, "thickness": float(thickness), "scale_invariant": False,
-            "points": [p if isinstance(p, dict) else _vec3(p) for p in points], "color": _color(color), "colors": [],
-            "indices": []}
+            "points": _points(points), "color": _color(color), "colors": [], "indices": []}
+
+
+def _points(points) -> list[dict]:
+    """``foxglove.Point3`` dicts of points[3] (as :func:`_vec3`, rounded to :data:`DIGITS`;
+    non-finite -> 0), converted in one array operation; points given as dicts are kept."""
+    if any(isinstance(p, dict) for p in points):
+        return [p if isinstance(p, dict) else _vec3(p) for p in points]
+    a = np.asarray(points, dtype=float).reshape(-1, 3)
+    a = np.round(np.where(np.isfinite(a), a, 0.0), DIGITS)
+    return [{"x": x, "y": y, "z": z} for x, y, z in a.tolist()]
 
 
 def text(position, label: str, color="text", font_size: float = 0.4) -> dict:

@@ -311,6 +311,8 @@ def rectangle_corners(center, heading: float, length: float, width: float) -> np
 def rectangles_overlap(c1, h1: float, c2, h2: float, length: float, width: float) -> bool:
     """True when two oriented rectangles (centres (2,) m, headings rad) intersect (separating
     axis test; touching edges count as overlap)."""
+    if math.hypot(float(c1[0]) - float(c2[0]), float(c1[1]) - float(c2[1])) > math.hypot(length, width):
+        return False  # farther apart than the circumscribed circles reach: no test needed
     p1 = rectangle_corners(c1, h1, length, width)
     p2 = rectangle_corners(c2, h2, length, width)
     for h in (h1, h2):

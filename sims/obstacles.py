@@ -122,6 +122,9 @@ class Obstacles:
                 self._v[k] = o.velocity
                 self._t0[k] = o.get("t0")
 
+        self._circ = [int(k) for k in np.nonzero(self._kind == 1)[0]]
+        self._lin = [int(k) for k in np.nonzero(self._kind == 2)[0]]
+
     def __len__(self) -> int:
         return len(self.params)
 
@@ -133,18 +136,17 @@ class Obstacles:
         """
         pos = self._p0.copy()
         vel = np.zeros_like(pos)
-        circ = self._kind == 1
-        if circ.any():
-            phi = self._ph[circ] + self._w[circ] * t
-            r = self._r[circ]
-            pos[circ, 0] += r * np.cos(phi)
-            pos[circ, 1] += r * np.sin(phi)
-            vel[circ, 0] = -r * self._w[circ] * np.sin(phi)
-            vel[circ, 1] = r * self._w[circ] * np.cos(phi)
-        lin = self._kind == 2
-        if lin.any():
-            pos[lin] += self._v[lin] * (t - self._t0[lin])[:, None]
-            vel[lin] = self._v[lin]
+        for k in self._circ:  # per obstacle: N is a handful
+            phi = self._ph[k] + self._w[k] * t
+            r, w = self._r[k], self._w[k]
+            c, s = math.cos(phi), math.sin(phi)
+            pos[k, 0] += r * c
+            pos[k, 1] += r * s
+            vel[k, 0] = -r * w * s
+            vel[k, 1] = r * w * c
+        for k in self._lin:
+            pos[k] += self._v[k] * (t - self._t0[k])
+            vel[k] = self._v[k]
         return pos, vel
 
 
