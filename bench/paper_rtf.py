@@ -1,14 +1,13 @@
 """Paper scenario benchmark: wall time and real-time factor of the full run (issue 7, Measure).
 
-    python bench/paper_rtf.py [--runs N] [--duration S] [--only mp|mp-per-node|inproc] [--profile]
+    python bench/paper_rtf.py [--runs N] [--duration S] [--only mp|mp-grouped|inproc] [--profile]
     python bench/paper_rtf.py --exchange [--exchange-duration S] [--periods 1,2,4,5]
 
 1. The paper scenario (``scenarios/paper.toml``: 200 s, or settled + 5 s) in lockstep,
-   multi-process over Zenoh as the scenario deploys it (``[deploy] processes``: each vehicle
-   with its adaptation stage, every other node alone: 7 worker processes), multi-process with
-   one OS process per node (DESIGN §2's default, ``deploy.processes={}``: 9 workers) and
-   ``--inproc`` (every node in one process), each recorded to MCAP as ``barlift run`` does;
-   medians of ``--runs`` runs (default 3) of wall time and real-time factor (sim / wall time).
+   multi-process over Zenoh (one OS process per node, the default deployment: 9 workers),
+   multi-process with each vehicle and its adaptation stage in one process (``GROUPED``: 7
+   workers) and ``--inproc`` (every node in one process), each recorded to MCAP as ``barlift
+   run`` does; medians of ``--runs`` runs (default 3) of wall time and real-time factor.
 2. ``--profile``: where the time goes, from the nodes' own ``node/NAME/status`` figures in each
    recording (``wall_per_step`` × ``steps`` = time inside ``Node.step``): physics (the uav and
    payload nodes), the adaptation stage (autopilot nodes), the controller, the other nodes (env,
@@ -48,8 +47,9 @@ def _load(overrides: list[str]):
 
 
 #: (label, --only name, in-process?, scenario overrides)
+GROUPED = 'deploy.processes={vehicle1=["uav1","autopilot1"], vehicle2=["uav2","autopilot2"]}'
 DEPLOYMENTS = (("multi-process", "mp", False, []),
-               ("mp, 1 node/proc", "mp-per-node", False, ["deploy.processes={}"]),
+               ("mp, grouped", "mp-grouped", False, [GROUPED]),
                ("in-process", "inproc", True, []))
 
 

@@ -25,7 +25,8 @@ from tests.conftest import run
 def test_paper_20s_multiprocess_is_bit_identical_to_inproc(tmp_path):
     res_mp, p_mp = run("paper", tmp_path, name="mp", overrides=["run.duration=20.0"])
     assert res_mp.ok, res_mp.reason
-    res_pn, p_pn = run("paper", tmp_path, name="pn", overrides=["run.duration=20.0", "deploy.processes={}"])
+    grouped = 'deploy.processes={vehicle1=["uav1","autopilot1"], vehicle2=["uav2","autopilot2"]}'
+    res_pn, p_pn = run("paper", tmp_path, name="pn", overrides=["run.duration=20.0", grouped])
     assert res_pn.ok, res_pn.reason
     res_in, p_in = run("paper", tmp_path, name="in", overrides=["run.duration=20.0"], inproc=True)
     assert res_in.ok, res_in.reason
@@ -35,7 +36,7 @@ def test_paper_20s_multiprocess_is_bit_identical_to_inproc(tmp_path):
     assert set(a) == set(b) == set(c)
     for topic in a:
         assert a[topic] == b[topic], f"{topic} differs between multi-process and in-process"
-        assert c[topic] == b[topic], f"{topic} differs between one process per node and in-process"
+        assert c[topic] == b[topic], f"{topic} differs between a grouped deployment and in-process"
 
 
 @pytest.fixture(scope="module")
