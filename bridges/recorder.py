@@ -292,7 +292,7 @@ def msgspec_decode_meta(data: bytes):
 
 class RecorderProcess:
     """A :class:`Recorder` in a child process, for in-process runs: the nodes' process only
-    filters the samples (:meth:`Recorder.wants`, the same rule) and sends them in batches over a
+    filters the samples (:class:`RecordFilter`, the same rule) and sends them in batches over a
     pipe; the child decodes, encodes JSON, compresses and writes — on the other core. The child
     receives exactly the samples, in exactly the order, that a :class:`Recorder` in the same
     process would (so the file is the same, byte for byte, but for the start time in run/meta).

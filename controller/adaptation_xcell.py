@@ -429,11 +429,6 @@ class XCellAdaptation:
         self.S[[_IU, _IV, _IW, _IPHI, _ITH, _IPSI]] = 0.0
         self.S[_ACC:_ACC + 3] = 0.0
 
-    def feedforward(self, airspeed: float) -> dict:
-        """Trim values (rad, N) interpolated at a forward airspeed (m/s), clamped to the table."""
-        t = self.table
-        return {k: float(np.interp(airspeed, t["airspeed"], t[k])) for k in _TRIM_KEYS}
-
     def update(self, dt: float, cmd, state: dict, *, f_ext=None, wind=None) -> tuple[dict, dict]:
         """One controller step.
 

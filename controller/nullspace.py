@@ -81,26 +81,20 @@ def _as1d(b) -> np.ndarray:
 
 
 @njit(cache=True)
-def _paper4(J1, b1, J2, b2, J3, b3, J4, b4):
-    """(19) for four levels: contributions (4, n) P_k v_k, P_k = N_1 … N_{k−1}, and v_k (4, n)."""
-    n = J1.shape[1]
-    contrib = np.empty((4, n))
-    vk = np.empty((4, n))
+def _paper(J, b, rows):
+    """(19) with the paper's projectors: the tasks' rows stacked in J (Σm_k, n) and b (Σm_k,),
+    task k in rows[k]:rows[k + 1]. Returns contributions (K, n) P_k v_k, P_k = N_1 … N_{k−1},
+    and the task velocities v_k = J_k⁺ b_k (K, n)."""
+    K, n = rows.size - 1, J.shape[1]
+    contrib = np.empty((K, n))
+    vk = np.empty((K, n))
     P = np.eye(n)
-    P = _level(J1, b1, P, vk[0], contrib[0])
-    P = _level(J2, b2, P, vk[1], contrib[1])
-    P = _level(J3, b3, P, vk[2], contrib[2])
-    _level(J4, b4, P, vk[3], contrib[3])
+    for k in range(K):
+        Jp, N = _pinv_null(np.ascontiguousarray(J[rows[k]:rows[k + 1]]))
+        vk[k] = Jp @ np.ascontiguousarray(b[rows[k]:rows[k + 1]])
+        contrib[k] = P @ vk[k]
+        P = P @ N
     return contrib, vk
-
-
-@njit(cache=True)
-def _level(J, b, P, v_out, c_out):
-    """One level of (19): v_k = J⁺b into v_out, P v_k into c_out; returns P N_k."""
-    Jp, N = _pinv_null(J)
-    v_out[:] = Jp @ b
-    c_out[:] = P @ v_out
-    return P @ N
 
 
 def pinv(J: np.ndarray) -> np.ndarray:
@@ -142,17 +136,13 @@ def navigation_law(
     with an all-zero Jacobian (J1 when V = 0) contributes nothing and projects nothing.
     Returns :class:`NavResult`; v_c in the units of q̇ (m/s, rad/s).
     """
-    if projector == "paper" and len(tasks) == 4:  # the paper's four levels: one compiled call
-        (J1, b1), (J2, b2), (J3, b3), (J4, b4) = tasks
-        contrib, vk = _paper4(_as2d(J1), _as1d(b1), _as2d(J2), _as1d(b2), _as2d(J3), _as1d(b3), _as2d(J4), _as1d(b4))
+    if projector == "paper":  # one compiled call: one pseudo-inverse per task serves v_k and N_k
+        Js = [_as2d(J) for J, _ in tasks]
+        rows = np.cumsum([0] + [J.shape[0] for J in Js])
+        contrib, vk = _paper(np.vstack(Js), np.concatenate([_as1d(b) for _, b in tasks]), rows)
         return NavResult(contrib.sum(axis=0), contrib, list(vk))
     n = np.atleast_2d(tasks[0][0]).shape[1]
-    if projector == "paper":  # one pseudo-inverse per task serves v_k and N_k
-        pn = [_pinv_null(_as2d(J)) for J, _ in tasks]
-        vk = [Jp @ np.atleast_1d(b) for (Jp, _), (_, b) in zip(pn, tasks)]
-        Ns = [N for _, N in pn]
-    else:
-        vk = [pinv(J) @ np.atleast_1d(b) for J, b in tasks]
+    vk = [pinv(J) @ np.atleast_1d(b) for J, b in tasks]
     if projector == "successive":
         v = np.zeros(n)
         contrib = np.zeros((len(tasks), n))
@@ -170,7 +160,7 @@ def navigation_law(
         for J, _ in tasks:
             rows.append(np.atleast_2d(J))
             Ns.append(null_projector(np.vstack(rows)))
-    elif projector != "paper":
+    else:
         raise ValueError(f"controller.projector: expected 'paper', 'augmented' or 'successive', got {projector!r}")
     contrib = np.zeros((len(tasks), n))
     P = np.eye(n)

@@ -45,20 +45,20 @@ def cmd_check(args) -> int:
 
 def cmd_run(args) -> int:
     sc, text = _load(args)
-    bad = [n for n in args.external or [] if n not in sc.nodes]
-    if bad or (args.external and args.inproc):
-        print(f"barlift: --external {bad or args.external}: " + (f"not nodes of the scenario (nodes: {sorted(sc.nodes)})"
-              if bad else "external nodes need a multi-process run (not --inproc)"), file=sys.stderr)
-        return 2
-    from .launcher import run_scenario
+    from .launcher import Launcher
 
     record = args.record
     tmp = None
     if not record:
         tmp = tempfile.TemporaryDirectory(prefix="barlift-run-")
         record = str(Path(tmp.name) / "run.mcap")
-    res = run_scenario(sc, text, record=record, inproc=args.inproc, rt_factor=args.rt_factor or 0.0,
-                       quiet=args.quiet, external=args.external)
+    try:  # the launcher refuses, e.g., external nodes that are not nodes of the scenario
+        la = Launcher(sc, text, record=record, inproc=args.inproc, rt_factor=args.rt_factor or 0.0, quiet=args.quiet,
+                      external=args.external)
+    except ValueError as e:
+        print(f"barlift: {e}", file=sys.stderr)
+        return 2
+    res = la.run()
     print(f"\nrun {res.run_id}: {'completed' if res.ok else 'FAILED'}: sim {res.sim_time:.2f} s in "
           f"{res.wall_time:.2f} s wall ({res.rtf:.2f}x real time)", file=sys.stderr)
     if not res.ok:

@@ -376,10 +376,9 @@ class Launcher:
         logs: dict[str, Path] = {}
         done: set[str] = set()
         lost: list[str] = []
-        node_proc = {n: p for p, ns in self.procs.items() for n in ns}
-        for n in self.external:
-            node_proc[n] = f"external-{n}"
-        all_procs = {**{p: ns for p, ns in self.procs.items()}, **{f"external-{n}": [n] for n in self.external}}
+        # every process of the run, the external ones too (the start barrier waits for all)
+        all_procs = {**self.procs, **{f"external-{n}": [n] for n in self.external}}
+        node_proc = {n: p for p, ns in all_procs.items() for n in ns}
         everyone = sorted(all_procs)
         local_nodes = [self.nodes[n] for n in self.procs.get(LAUNCHER, [])]
         engine = None
@@ -488,7 +487,6 @@ class Launcher:
         plan_doc = {
             "run_id": run_id,
             "scenario": self.text,
-            # every process of the run, the external ones too: the start barrier waits for all
             "processes": all_procs,
             "connect": connect,
             "shm": self.sc.deploy.shm,
@@ -672,8 +670,3 @@ class Launcher:
             ctl.undeclare()
             session.close()
             tmp.cleanup()
-
-
-def run_scenario(sc: Scenario, text: str, **kw) -> RunResult:
-    """Run a validated scenario (see :class:`Launcher` for the keyword arguments)."""
-    return Launcher(sc, text, **kw).run()
