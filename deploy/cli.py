@@ -55,6 +55,8 @@ def cmd_run(args) -> int:
     try:  # the launcher refuses, e.g., external nodes that are not nodes of the scenario
         la = Launcher(sc, text, record=record, inproc=args.inproc, rt_factor=args.rt_factor or 0.0, quiet=args.quiet,
                       external=args.external)
+    except scn.ScenarioError:
+        raise  # reported by main() as a refused scenario
     except ValueError as e:
         print(f"barlift: {e}", file=sys.stderr)
         return 2
