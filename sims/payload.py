@@ -78,7 +78,10 @@ h (µs)   stable    period err   mean F_z     energy drift, no      driven force
 Energy and force errors are first order in h, as expected. ``inner_dt`` = 100 µs (10 inner
 steps per 1 ms exchange) is the default: 2.6× below the stability limit, so a stiffer choice
 (bar, contact, more or lighter cable masses) keeps a margin, with every figure above converged
-to < 1e-3. It runs the full model at ≈6e5 inner steps/s (``bench/payload.py``).
+to < 1e-3. The kernel integrates in a structure-of-arrays work buffer (one row per coordinate,
+the attachment point as slot 0 of each chain) so that its link and mass loops vectorise; it runs
+the full model at ≈1.3e6 inner steps/s on one core (``bench/payload.py``; 6.7e5 with the former
+(N, 3) layout).
 
 Units SI, world frame ENU (z up). Cables are indexed c = 0, 1 in arrays (UAV 1, UAV 2); robot
 platforms j = 0, 1 (robot 1, robot 2). Bar end c is the last mass of cable c.
@@ -165,94 +168,105 @@ _K, _C, _L0, _KB, _CB, _LB, _G, _KDC, _KDB, _AIR = range(10)
 _KG, _CGA, _CGF, _KS, _CS, _MU, _EPS, _DEPTH, _PHL, _PHW, _BETA, _TONLY, _AIRW = range(10, 23)
 _NPRM = 23
 
+# Rows of the structure-of-arrays work buffer the kernel integrates in (``Payload._work``,
+# shape (_NROWS, 2 (M + 2) + 1)). Chain c owns the slots o = c (M + 2) .. o + M + 1: slot o is
+# its attachment point (kinematic; mass 0), slots o + 1 .. o + M + 1 its masses from the top (the
+# last is bar end c); the last slot of the buffer is a zero pad. Link rows at slot e hold the
+# link into slot e from slot e − 1: f ê (the Kelvin–Voigt force on the upper end, ê pointing
+# down the chain) and the half of its segment drag each end receives. The link and force rows of
+# the attachment slots and of the pad stay 0, so every mass takes "incoming link, outgoing link"
+# from the same two formulas and each loop runs over contiguous slots (vectorised).
+_RX, _RY, _RZ, _RU, _RV, _RW = range(6)  # position, velocity (m, m/s)
+_RFX, _RFY, _RFZ, _RGX, _RGY, _RGZ = range(6, 12)  # link force f ê, drag half (N)
+_RTX, _RTY, _RTZ = range(12, 15)  # total force on the slot (N)
+_RM, _RMI = 15, 16  # mass (kg) and its inverse (0 for the attachment slots and the pad)
+_NROWS = 17
 
-@numba.njit(cache=True, inline="always", error_model="numpy")
-def _kv_link(ax, ay, az, avx, avy, avz, bx, by, bz, bvx, bvy, bvz, k, c, l0, tonly, kd, wx, wy, wz):
-    """Kelvin–Voigt link from end a to end b (positions, velocities) with its segment drag.
-    Returns (fx, fy, fz): the link force on a (its opposite acts on b), and (dx, dy, dz): the
-    half of the segment's normal drag that each end receives."""
-    dx = bx - ax
-    dy = by - ay
-    dz = bz - az
-    ll = math.sqrt(dx * dx + dy * dy + dz * dz)
-    il = 1.0 / ll
-    ex = dx * il
-    ey = dy * il
-    ez = dz * il
-    dvx = bvx - avx
-    dvy = bvy - avy
-    dvz = bvz - avz
-    f = k * (ll - l0) + c * (dvx * ex + dvy * ey + dvz * ez)
-    if tonly and (ll < l0 or f < 0.0):
-        f = 0.0
-    fx = f * ex
-    fy = f * ey
-    fz = f * ez
-    # drag of the segment at its midpoint, normal component
-    gx = 0.0
-    gy = 0.0
-    gz = 0.0
-    if kd > 0.0:
-        mx = 0.5 * (avx + bvx) - wx
-        my = 0.5 * (avy + bvy) - wy
-        mz = 0.5 * (avz + bvz) - wz
-        va = mx * ex + my * ey + mz * ez
-        nx = mx - va * ex
-        ny = my - va * ey
-        nz = mz - va * ez
-        s = -0.5 * kd * ll * math.sqrt(nx * nx + ny * ny + nz * nz)
-        gx = s * nx
-        gy = s * ny
-        gz = s * nz
-    return fx, fy, fz, gx, gy, gz
+# Contract (FMA), reassociate, reciprocal and approximate-function flags; not nnan/ninf: the
+# divergence test after each call must still see NaN and inf. Compiled code is the same on
+# every call, so runs stay reproducible bit for bit.
+_FAST = True
 
 
-@numba.njit(cache=True, inline="always", error_model="numpy")
-def _link(pos, vel, frc, a, b, k, c, l0, tonly, kd, wx, wy, wz, dt_out):
-    """Kelvin–Voigt link a→b with its segment drag (:func:`_kv_link`). Adds the link force and
-    the drag half on b to frc[b]; writes the drag half into dt_out[0:3] and the total force on
-    a (link + drag half) into dt_out[3:6] for the caller to add."""
-    fx, fy, fz, gx, gy, gz = _kv_link(pos[a, 0], pos[a, 1], pos[a, 2], vel[a, 0], vel[a, 1], vel[a, 2],
-                                      pos[b, 0], pos[b, 1], pos[b, 2], vel[b, 0], vel[b, 1], vel[b, 2],
-                                      k, c, l0, tonly, kd, wx, wy, wz)
-    dt_out[0] = gx
-    dt_out[1] = gy
-    dt_out[2] = gz
-    frc[b, 0] += gx - fx
-    frc[b, 1] += gy - fy
-    frc[b, 2] += gz - fz
-    dt_out[3] = fx + gx
-    dt_out[4] = fy + gy
-    dt_out[5] = fz + gz
+def work_buffer(mass: np.ndarray) -> np.ndarray:
+    """A fresh work buffer (see ``_RX`` …) for the chain masses ``mass`` (2 (M + 1),)."""
+    nc = mass.shape[0] // 2
+    ne = nc + 1
+    w = np.zeros((_NROWS, 2 * ne + 1))
+    for c in range(2):
+        w[_RM, c * ne + 1 : (c + 1) * ne] = mass[c * nc : (c + 1) * nc]
+        w[_RMI, c * ne + 1 : (c + 1) * ne] = 1.0 / mass[c * nc : (c + 1) * nc]
+    return w
 
 
-@numba.njit(cache=True, inline="always", error_model="numpy")
-def _bar_end_contact(pos, vel, frc, i, sz, svx, svy, prm):
-    """Stiff penalty contact of mass i with a horizontal surface at height sz moving with
-    (svx, svy); returns the normal force (N, >= 0)."""
-    pen = sz - pos[i, 2]
-    vrz = vel[i, 2]
-    n = prm[_KS] * pen - prm[_CS] * vrz
-    if n <= 0.0:
-        return 0.0
-    vtx = vel[i, 0] - svx
-    vty = vel[i, 1] - svy
-    eps = prm[_EPS]
-    s = -prm[_MU] * n / math.sqrt(vtx * vtx + vty * vty + eps * eps)
-    frc[i, 0] += s * vtx
-    frc[i, 1] += s * vty
-    frc[i, 2] += n
-    return n
+@numba.njit(cache=True, error_model="numpy", fastmath=_FAST)
+def _load(pos, vel, attv, W):
+    """State (N,3) arrays and attachment velocities -> work buffer rows."""
+    nc = pos.shape[0] // 2
+    ne = nc + 1
+    for c in range(2):
+        for j in range(nc):
+            i = c * nc + j
+            e = c * ne + j + 1
+            W[_RX, e] = pos[i, 0]
+            W[_RY, e] = pos[i, 1]
+            W[_RZ, e] = pos[i, 2]
+            W[_RU, e] = vel[i, 0]
+            W[_RV, e] = vel[i, 1]
+            W[_RW, e] = vel[i, 2]
+        W[_RU, c * ne] = attv[c, 0]
+        W[_RV, c * ne] = attv[c, 1]
+        W[_RW, c * ne] = attv[c, 2]
 
 
-@numba.njit(cache=True, error_model="numpy")
-def _forces(pos, vel, frc, mass, att, attv, tau, plat, wind, prm, f_att, cn, scratch):
-    """All forces at (pos, vel), attachment points att + attv·tau, platforms moved by tau.
+@numba.njit(cache=True, error_model="numpy", fastmath=_FAST)
+def _store(W, pos, vel, frc):
+    """Work buffer -> state (N,3) arrays and the last evaluated forces frc (N,3)."""
+    nc = pos.shape[0] // 2
+    ne = nc + 1
+    for c in range(2):
+        for j in range(nc):
+            i = c * nc + j
+            e = c * ne + j + 1
+            pos[i, 0] = W[_RX, e]
+            pos[i, 1] = W[_RY, e]
+            pos[i, 2] = W[_RZ, e]
+            vel[i, 0] = W[_RU, e]
+            vel[i, 1] = W[_RV, e]
+            vel[i, 2] = W[_RW, e]
+            frc[i, 0] = W[_RTX, e]
+            frc[i, 1] = W[_RTY, e]
+            frc[i, 2] = W[_RTZ, e]
 
-    Writes frc (N,3); f_att (2,3) = force of each cable on its UAV; cn (2, P+1) = normal
-    contact force on bar end c from platform j (last column: ground)."""
-    n = pos.shape[0]
-    nc = n // 2
+
+@numba.njit(cache=True, error_model="numpy", fastmath=_FAST)
+def _integrate(pos, vel, frc, nsteps, h, att, attv, plat, wind, prm, f_sum, cn_sum, cn_last, f_tmp, cn_tmp, W):
+    """nsteps semi-implicit Euler steps of h (s) of the state pos, vel (N,3), run in the work
+    buffer W, with the attachment points at att + attv·τ and the platforms moved by τ at inner
+    time τ. Accumulates f_sum (2,3) (force of each cable on its UAV) and cn_sum (2, P+1)
+    (normal contact force on bar end c from platform j, last column: ground); f_tmp, cn_tmp,
+    cn_last and frc (N,3) hold those of the last evaluated step. nsteps = 0 evaluates the forces
+    of the current state once (τ = 0) and does not step."""
+    nc = pos.shape[0] // 2
+    ne = nc + 1
+    _load(pos, vel, attv, W)
+    X = W[_RX]
+    Y = W[_RY]
+    Z = W[_RZ]
+    U = W[_RU]
+    V = W[_RV]
+    Wz = W[_RW]
+    FX = W[_RFX]
+    FY = W[_RFY]
+    FZ = W[_RFZ]
+    GX = W[_RGX]
+    GY = W[_RGY]
+    GZ = W[_RGZ]
+    TX = W[_RTX]
+    TY = W[_RTY]
+    TZ = W[_RTZ]
+    M = W[_RM]
+    MI = W[_RMI]
     g = prm[_G]
     air = prm[_AIR]
     beta = prm[_BETA]
@@ -260,148 +274,187 @@ def _forces(pos, vel, frc, mass, att, attv, tau, plat, wind, prm, f_att, cn, scr
     wy = wind[1]
     wz = wind[2]
     fw = prm[_AIRW]
-    for i in range(n):
-        m = mass[i]
-        frc[i, 0] = -air * (vel[i, 0] - fw * wx) - beta * m * vel[i, 0]
-        frc[i, 1] = -air * (vel[i, 1] - fw * wy) - beta * m * vel[i, 1]
-        frc[i, 2] = -air * (vel[i, 2] - fw * wz) - beta * m * vel[i, 2] - m * g
     k = prm[_K]
     c = prm[_C]
     l0 = prm[_L0]
     kd = prm[_KDC]
     tonly = prm[_TONLY] > 0.5
-    for cb in range(2):
-        base = cb * nc
-        # link 0: attachment point (kinematic) -> first mass
-        ax = att[cb, 0] + attv[cb, 0] * tau
-        ay = att[cb, 1] + attv[cb, 1] * tau
-        az = att[cb, 2] + attv[cb, 2] * tau
-        fx, fy, fz, dgx, dgy, dgz = _kv_link(ax, ay, az, attv[cb, 0], attv[cb, 1], attv[cb, 2],
-                                             pos[base, 0], pos[base, 1], pos[base, 2],
-                                             vel[base, 0], vel[base, 1], vel[base, 2],
-                                             k, c, l0, tonly, kd, wx, wy, wz)
-        frc[base, 0] += dgx - fx
-        frc[base, 1] += dgy - fy
-        frc[base, 2] += dgz - fz
-        f_att[cb, 0] = fx + dgx
-        f_att[cb, 1] = fy + dgy
-        f_att[cb, 2] = fz + dgz
-        for j in range(1, nc):
-            a = base + j - 1
-            _link(pos, vel, frc, a, a + 1, k, c, l0, tonly, kd, wx, wy, wz, scratch)
-            frc[a, 0] += scratch[3]
-            frc[a, 1] += scratch[4]
-            frc[a, 2] += scratch[5]
-    # bar link (both ways) and bar drag, one half per end with its own velocity
-    a = nc - 1
-    b = n - 1
-    dx = pos[b, 0] - pos[a, 0]
-    dy = pos[b, 1] - pos[a, 1]
-    dz = pos[b, 2] - pos[a, 2]
-    ll = math.sqrt(dx * dx + dy * dy + dz * dz)
-    il = 1.0 / ll
-    ex = dx * il
-    ey = dy * il
-    ez = dz * il
-    f = prm[_KB] * (ll - prm[_LB]) + prm[_CB] * (
-        (vel[b, 0] - vel[a, 0]) * ex + (vel[b, 1] - vel[a, 1]) * ey + (vel[b, 2] - vel[a, 2]) * ez
-    )
-    frc[a, 0] += f * ex
-    frc[a, 1] += f * ey
-    frc[a, 2] += f * ez
-    frc[b, 0] -= f * ex
-    frc[b, 1] -= f * ey
-    frc[b, 2] -= f * ez
+    kb = prm[_KB]
+    lb = prm[_LB]
+    cbar = prm[_CB]
     kdb = prm[_KDB]
-    if kdb > 0.0:
-        for e in (a, b):
-            mx = vel[e, 0] - wx
-            my = vel[e, 1] - wy
-            mz = vel[e, 2] - wz
-            va = mx * ex + my * ey + mz * ez
-            nx = mx - va * ex
-            ny = my - va * ey
-            nz = mz - va * ez
-            s = -kdb * math.sqrt(nx * nx + ny * ny + nz * nz)
-            frc[e, 0] += s * nx
-            frc[e, 1] += s * ny
-            frc[e, 2] += s * nz
-    # ground contact of cable masses (Table 1 values)
     kg = prm[_KG]
     cga = prm[_CGA]
     cgf = prm[_CGF]
-    for cb in range(2):
-        for j in range(nc - 1):
-            i = cb * nc + j
-            if pos[i, 2] < 0.0:
-                nrm = -kg * pos[i, 2] - cga * vel[i, 2]
-                if nrm > 0.0:
-                    frc[i, 2] += nrm
-                frc[i, 0] -= cgf * vel[i, 0]
-                frc[i, 1] -= cgf * vel[i, 1]
-    # bar ends: ground and platforms
+    ks = prm[_KS]
+    cs = prm[_CS]
+    mu = prm[_MU]
+    eps2 = prm[_EPS] * prm[_EPS]
     npl = plat.shape[0]
     depth = prm[_DEPTH]
     phl = prm[_PHL]
     phw = prm[_PHW]
-    for cb in range(2):
-        e = a if cb == 0 else b
-        for j in range(npl + 1):
-            cn[cb, j] = 0.0
-        ez_ = pos[e, 2]
-        if ez_ < 0.0:
-            cn[cb, npl] = _bar_end_contact(pos, vel, frc, e, 0.0, 0.0, 0.0, prm)
-        for j in range(npl):
-            h = plat[j, 2]
-            if ez_ < h and ez_ > h - depth:
-                cx = plat[j, 0] + plat[j, 4] * tau
-                cy = plat[j, 1] + plat[j, 5] * tau
-                th = plat[j, 3] + plat[j, 6] * tau
-                om = plat[j, 6]
-                rx = pos[e, 0] - cx
-                ry = pos[e, 1] - cy
-                ct = math.cos(th)
-                st = math.sin(th)
-                lx = ct * rx + st * ry
-                ly = -st * rx + ct * ry
-                if abs(lx) <= phl and abs(ly) <= phw:
-                    cn[cb, j] = _bar_end_contact(
-                        pos, vel, frc, e, h, plat[j, 4] - om * ry, plat[j, 5] + om * rx, prm
-                    )
-
-
-@numba.njit(cache=True, error_model="numpy")
-def _integrate(pos, vel, frc, mass, minv, nsteps, h, att, attv, plat, wind, prm, f_sum, cn_sum, cn_last, f_tmp, cn_tmp, scratch):
-    """nsteps semi-implicit Euler steps of h (s). Accumulates f_sum (2,3) and cn_sum (2,P+1);
-    cn_last = contact normal forces at the last evaluated step."""
-    n = pos.shape[0]
-    for c in range(2):
+    ea = ne - 1  # bar end 1 (last slot of chain 0)
+    eb = 2 * ne - 1  # bar end 2
+    for cc in range(2):
         for d in range(3):
-            f_sum[c, d] = 0.0
-    for c in range(2):
-        for j in range(cn_sum.shape[1]):
-            cn_sum[c, j] = 0.0
-    for s in range(nsteps):
-        _forces(pos, vel, frc, mass, att, attv, s * h, plat, wind, prm, f_tmp, cn_tmp, scratch)
-        for c in range(2):
+            f_sum[cc, d] = 0.0
+        for j in range(npl + 1):
+            cn_sum[cc, j] = 0.0
+    for s in range(max(nsteps, 1)):
+        tau = s * h
+        for cb in range(2):
+            o = cb * ne
+            X[o] = att[cb, 0] + attv[cb, 0] * tau
+            Y[o] = att[cb, 1] + attv[cb, 1] * tau
+            Z[o] = att[cb, 2] + attv[cb, 2] * tau
+        # Kelvin–Voigt links with their segment drag (normal component, at the midpoint)
+        for cb in range(2):
+            o = cb * ne
+            for j in range(nc):
+                a = o + j
+                b = a + 1
+                dx = X[b] - X[a]
+                dy = Y[b] - Y[a]
+                dz = Z[b] - Z[a]
+                ll = math.sqrt(dx * dx + dy * dy + dz * dz)
+                il = 1.0 / ll
+                ex = dx * il
+                ey = dy * il
+                ez = dz * il
+                f = k * (ll - l0) + c * ((U[b] - U[a]) * ex + (V[b] - V[a]) * ey + (Wz[b] - Wz[a]) * ez)
+                if tonly and (ll < l0 or f < 0.0):
+                    f = 0.0
+                FX[b] = f * ex
+                FY[b] = f * ey
+                FZ[b] = f * ez
+                mx = 0.5 * (U[a] + U[b]) - wx
+                my = 0.5 * (V[a] + V[b]) - wy
+                mz = 0.5 * (Wz[a] + Wz[b]) - wz
+                va = mx * ex + my * ey + mz * ez
+                nx = mx - va * ex
+                ny = my - va * ey
+                nz = mz - va * ez
+                sd = -0.5 * kd * ll * math.sqrt(nx * nx + ny * ny + nz * nz)
+                GX[b] = sd * nx
+                GY[b] = sd * ny
+                GZ[b] = sd * nz
+        # per mass: air friction, gravity, incoming link (−f ê + drag half), outgoing link
+        # (+f ê + drag half; the slot after a bar end is an attachment slot or the pad: 0)
+        for cb in range(2):
+            o = cb * ne
+            f_tmp[cb, 0] = FX[o + 1] + GX[o + 1]
+            f_tmp[cb, 1] = FY[o + 1] + GY[o + 1]
+            f_tmp[cb, 2] = FZ[o + 1] + GZ[o + 1]
+            for j in range(nc):
+                e = o + 1 + j
+                m = M[e]
+                TX[e] = -air * (U[e] - fw * wx) - beta * m * U[e] + GX[e] - FX[e] + FX[e + 1] + GX[e + 1]
+                TY[e] = -air * (V[e] - fw * wy) - beta * m * V[e] + GY[e] - FY[e] + FY[e + 1] + GY[e + 1]
+                TZ[e] = -air * (Wz[e] - fw * wz) - beta * m * Wz[e] - m * g + GZ[e] - FZ[e] + FZ[e + 1] + GZ[e + 1]
+        # bar link (both ways) and bar drag, one half per end with its own velocity
+        dx = X[eb] - X[ea]
+        dy = Y[eb] - Y[ea]
+        dz = Z[eb] - Z[ea]
+        ll = math.sqrt(dx * dx + dy * dy + dz * dz)
+        il = 1.0 / ll
+        ex = dx * il
+        ey = dy * il
+        ez = dz * il
+        f = kb * (ll - lb) + cbar * ((U[eb] - U[ea]) * ex + (V[eb] - V[ea]) * ey + (Wz[eb] - Wz[ea]) * ez)
+        TX[ea] += f * ex
+        TY[ea] += f * ey
+        TZ[ea] += f * ez
+        TX[eb] -= f * ex
+        TY[eb] -= f * ey
+        TZ[eb] -= f * ez
+        if kdb > 0.0:
+            for e in (ea, eb):
+                mx = U[e] - wx
+                my = V[e] - wy
+                mz = Wz[e] - wz
+                va = mx * ex + my * ey + mz * ez
+                nx = mx - va * ex
+                ny = my - va * ey
+                nz = mz - va * ez
+                sd = -kdb * math.sqrt(nx * nx + ny * ny + nz * nz)
+                TX[e] += sd * nx
+                TY[e] += sd * ny
+                TZ[e] += sd * nz
+        # ground contact of cable masses (Table 1 values)
+        for cb in range(2):
+            o = cb * ne
+            for j in range(nc - 1):
+                e = o + 1 + j
+                if Z[e] < 0.0:
+                    nrm = -kg * Z[e] - cga * Wz[e]
+                    if nrm > 0.0:
+                        TZ[e] += nrm
+                    TX[e] -= cgf * U[e]
+                    TY[e] -= cgf * V[e]
+        # bar ends on the ground (column npl) and on the platforms: stiff penalty contact with
+        # a horizontal surface at height sz moving with (svx, svy), regularised Coulomb friction
+        for cb in range(2):
+            e = ea if cb == 0 else eb
+            for j in range(npl + 1):
+                cn_tmp[cb, j] = 0.0
+            ez_ = Z[e]
+            for j in range(npl + 1):
+                if j == npl:
+                    if not ez_ < 0.0:
+                        continue
+                    sz = 0.0
+                    svx = 0.0
+                    svy = 0.0
+                else:
+                    sz = plat[j, 2]
+                    if not (ez_ < sz and ez_ > sz - depth):
+                        continue
+                    th = plat[j, 3] + plat[j, 6] * tau
+                    om = plat[j, 6]
+                    rx = X[e] - (plat[j, 0] + plat[j, 4] * tau)
+                    ry = Y[e] - (plat[j, 1] + plat[j, 5] * tau)
+                    ct = math.cos(th)
+                    st = math.sin(th)
+                    if not (abs(ct * rx + st * ry) <= phl and abs(-st * rx + ct * ry) <= phw):
+                        continue
+                    svx = plat[j, 4] - om * ry
+                    svy = plat[j, 5] + om * rx
+                nrm = ks * (sz - ez_) - cs * Wz[e]
+                if nrm <= 0.0:
+                    continue
+                vtx = U[e] - svx
+                vty = V[e] - svy
+                sf = -mu * nrm / math.sqrt(vtx * vtx + vty * vty + eps2)
+                TX[e] += sf * vtx
+                TY[e] += sf * vty
+                TZ[e] += nrm
+                cn_tmp[cb, j] = nrm
+        for cc in range(2):
             for d in range(3):
-                f_sum[c, d] += f_tmp[c, d]
-            for j in range(cn_sum.shape[1]):
-                cn_sum[c, j] += cn_tmp[c, j]
-        for i in range(n):
-            mi = minv[i] * h
-            vx = vel[i, 0] + frc[i, 0] * mi
-            vy = vel[i, 1] + frc[i, 1] * mi
-            vz = vel[i, 2] + frc[i, 2] * mi
-            vel[i, 0] = vx
-            vel[i, 1] = vy
-            vel[i, 2] = vz
-            pos[i, 0] += vx * h
-            pos[i, 1] += vy * h
-            pos[i, 2] += vz * h
-    for c in range(2):
-        for j in range(cn_sum.shape[1]):
-            cn_last[c, j] = cn_tmp[c, j]
+                f_sum[cc, d] += f_tmp[cc, d]
+            for j in range(npl + 1):
+                cn_sum[cc, j] += cn_tmp[cc, j]
+        if nsteps == 0:
+            break
+        for cb in range(2):
+            o = cb * ne
+            for j in range(nc):
+                e = o + 1 + j
+                mi = MI[e] * h
+                vx = U[e] + TX[e] * mi
+                vy = V[e] + TY[e] * mi
+                vz = Wz[e] + TZ[e] * mi
+                U[e] = vx
+                V[e] = vy
+                Wz[e] = vz
+                X[e] += vx * h
+                Y[e] += vy * h
+                Z[e] += vz * h
+    for cc in range(2):
+        for j in range(npl + 1):
+            cn_last[cc, j] = cn_tmp[cc, j]
+    _store(W, pos, vel, frc)
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -667,7 +720,7 @@ class Payload:
         self._frc = np.zeros((self.n, 3))
         self._f_sum = np.zeros((2, 3))
         self._f_tmp = np.zeros((2, 3))
-        self._scratch = np.zeros(6)
+        self._work = work_buffer(mass)
         self._no_plat = np.zeros((0, 7))
         self._zero3 = np.zeros(3)
         self._cn = {}
@@ -852,8 +905,8 @@ class Payload:
         n, h = self._inner.get(dt) or self._inner_cache(dt)
         cn_sum, cn_last, cn_tmp = self._cn_bufs(plat.shape[0])
         _integrate(
-            self.pos, self.vel, self._frc, self.mass, self.minv, n, h, att, attv, plat, w, self.prm,
-            self._f_sum, cn_sum, cn_last, self._f_tmp, cn_tmp, self._scratch,
+            self.pos, self.vel, self._frc, n, h, att, attv, plat, w, self.prm,
+            self._f_sum, cn_sum, cn_last, self._f_tmp, cn_tmp, self._work,
         )
         if not math.isfinite(self.pos[0, 0] + self.pos[-1, 2]):
             raise FloatingPointError(
@@ -918,8 +971,8 @@ class Payload:
         plat = self._no_plat if platforms is None else np.ascontiguousarray(platforms, dtype=np.float64)
         w = self._zero3 if wind is None else _as("wind", wind, (3,))
         cn_sum, cn_last, cn_tmp = self._cn_bufs(plat.shape[0])
-        _forces(self.pos, self.vel, self._frc, self.mass, self.attach, self.attach_vel, 0.0, plat, w,
-                self.prm, self._f_tmp, cn_tmp, self._scratch)
+        _integrate(self.pos, self.vel, self._frc, 0, 0.0, self.attach, self.attach_vel, plat, w, self.prm,
+                   self._f_sum, cn_sum, cn_last, self._f_tmp, cn_tmp, self._work)
         rp = self.attach if ref_pos is None else _as("ref_pos", ref_pos, (2, 3))
         rv = self.attach_vel if ref_vel is None else _as("ref_vel", ref_vel, (2, 3))
         return self._wrap(self._pack_buffer(self._f_tmp, cn_tmp, cn_tmp, 1.0, rp, rv), plat.shape[0])
