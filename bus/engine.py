@@ -138,6 +138,15 @@ class Plan:
             return None
         return L, pp, tuple(self._topic_needed(topic, k * pp) for k in range(L // pp))
 
+    def need_table(self, topic: str):
+        """(L, table) such that a stamp s that is a multiple of the producer period pp is needed
+        iff ``table[(s % L) // pp]`` (:meth:`topic_needed`); None when L is too large to tabulate.
+        Built from the recording selection as it is now (call after :meth:`set_recording`)."""
+        e = self._need.get(topic, False)
+        if e is False:
+            e = self._need[topic] = self._need_table(topic)
+        return None if e is None else (e[0], e[2])
+
     def topic_needed(self, topic: str, s: int) -> bool:
         """Will some consumer (or the recorder) ever use the sample of ``topic`` stamped ``s``?"""
         e = self._need.get(topic, False)
@@ -209,7 +218,8 @@ class Runner:
         # precomputed port lists (hot path)
         self._ins = [(tp, pp, self.buf[tp]) for tp, pp in self.in_periods.items() if pp is not None]
         self._gather = [(tp, None if pp is None else self.buf[tp]) for tp, pp in self.in_periods.items()]
-        self._outs = [(tp, self.spec.topic_period(tp)) for tp in self.spec.outputs]
+        #: (topic, output period, residue table of Plan.topic_needed or None) per output
+        self._outs = [(tp, self.spec.topic_period(tp), plan.need_table(tp)) for tp in self.spec.outputs]
         self._spor = frozenset(tp for tp in self.spec.sporadic if tp != "run/events")
         self.need: dict[str, int] = {}
         self.nmiss = 0
@@ -256,16 +266,21 @@ class Runner:
         t, need = self.t, self.need
         self._prunes += 1
         sweep = not self._prunes & 4095  # now and then: stray stamps off the grid (foreign publishers)
+        n = 0
         for tp, pp, b in self._ins:
             keep = (t // pp) * pp
-            old = need.get(tp, keep)
-            if old < keep and b:
-                for s in range(old, keep, pp):
-                    b.pop(s, None)
+            old = need[tp]
+            if old < keep:
+                need[tp] = keep
+                if b:
+                    for s in range(old, keep, pp):
+                        b.pop(s, None)
             if sweep and b:
                 for s in [s for s in b if s < keep]:
                     del b[s]
-        self._recount()
+            if keep not in b:
+                n += 1
+        self.nmiss = n
 
     # -- realtime ------------------------------------------------------------------------
     def gather_realtime(self) -> dict:
@@ -290,13 +305,13 @@ class Runner:
         publish = eng.transport.publish
         realtime = eng.mode == "realtime"
         topic_needed = self.plan.topic_needed
-        for topic, po in self._outs:
+        for topic, po, tbl in self._outs:
             if stamp % po:
                 continue
             msg = outs.get(topic)
             if msg is None and topic not in outs:
                 raise RuntimeError(f"node {node.name} did not produce its output {topic} at t = {stamp * self.plan.tick}")
-            if realtime or topic_needed(topic, stamp):
+            if realtime or (tbl[1][(stamp % tbl[0]) // po] if tbl is not None else topic_needed(topic, stamp)):
                 publish(topic, stamp, msg, True)
         spor = self._spor
         if spor:
@@ -364,13 +379,20 @@ class ProcessEngine:
         self.rt_factor = rt_factor
         self.stop_after_settled = stop_after_settled
         self.status_interval = status_interval
-        self.cond = threading.Condition()
+        #: guards the runners' buffers against deliveries from other threads; ``cond`` waits on it
+        self.lock = threading.RLock()
+        self.cond = threading.Condition(self.lock)
         self.transport = transport
         self.runners = [Runner(n, plan, self) for n in nodes]
         self.by_topic: dict[str, list[Runner]] = {}
+        #: topic -> [(runner, producer period, consumer period, its buffer)] (lockstep delivery)
+        self._routes: dict[str, list[tuple[Runner, int, int, dict]]] = {}
         for r in self.runners:
             for tp in r.spec.inputs:
                 self.by_topic.setdefault(tp, []).append(r)
+                pp = r.in_periods[tp]
+                if pp is not None:
+                    self._routes.setdefault(tp, []).append((r, pp, r.P, r.buf[tp]))
         self.abort_reason: str | None = None
         self.t0_wall: float | None = None
         self.events: list[RunEvent] = []
@@ -382,10 +404,15 @@ class ProcessEngine:
         """A message arrived for ``topic`` (from the local bus or Zenoh)."""
         if topic == "run/events":
             self._deliver_event(data)
+        if stamp is not None and self.mode != "realtime":
+            route = self._routes.get(topic)
+            if route:
+                self._deliver_lockstep(topic, stamp, data, route)
+            return
         runners = self.by_topic.get(topic)
         if not runners:
             return
-        with self.cond:
+        with self.lock:
             wanting = [r for r in runners if stamp is None or r.wants(topic, stamp)]
             if not wanting:
                 return
@@ -410,6 +437,28 @@ class ProcessEngine:
                         r.nmiss -= 1
                     b[stamp] = msg
             if self.cond._waiters:  # nobody waits in-process (single thread) or on a polling transport
+                self.cond.notify_all()
+
+    def _deliver_lockstep(self, topic: str, stamp: int, data: bytes, route) -> None:
+        """Lockstep delivery of a stamped sample: :meth:`Runner.wants` and the buffer update,
+        unrolled over the topic's local consumers (the hot path of every in-process run)."""
+        with self.lock:
+            msg = None
+            for r, pp, P, b in route:
+                # wanted: a multiple of the consumer period in [stamp, stamp + pp), and not older
+                # than what the consumer's next step takes
+                if -(-stamp // P) * P < stamp + pp and stamp >= (r.t // pp) * pp:
+                    if msg is None:
+                        try:
+                            msg = codec.decode(topic, data)
+                        except codec.DecodeError:
+                            for r2, *_ in route:
+                                r2.dropped[topic] = r2.dropped.get(topic, 0) + 1
+                            return
+                    if stamp not in b and r.need.get(topic) == stamp:
+                        r.nmiss -= 1
+                    b[stamp] = msg
+            if msg is not None and self.cond._waiters:  # nobody waits in-process or on a polling transport
                 self.cond.notify_all()
 
     def _deliver_event(self, data: bytes) -> None:
@@ -506,15 +555,21 @@ class ProcessEngine:
     def _run_lockstep(self, on_progress) -> None:
         next_status = time.monotonic() + self.status_interval
         runners = self.runners
+        lock = self.lock
+        tick = self.plan.tick
+        monotonic = time.monotonic
         # a transport that polls (Zenoh inboxes) is read by this thread when no node can step
         polls = getattr(self.transport, "polls", False)
         while True:
-            self._check_abort()
-            with self.cond:
+            if self.abort_reason is not None:
+                raise Abort(self.abort_reason)
+            with lock:
                 best = None
+                bt = 0
                 for r in runners:
-                    if not r.nmiss and not r.done and (best is None or r.t < best.t):
+                    if not r.nmiss and not r.done and (best is None or r.t < bt):
                         best = r
+                        bt = r.t
                 if best is None:
                     if all(r.done for r in runners):
                         break
@@ -523,18 +578,19 @@ class ProcessEngine:
                     inputs = None
                 else:
                     inputs = best.gather_lockstep()
-            if best is None and polls:
-                self.transport.poll(0.05)
-            if best is not None:
+            if best is None:
+                if polls:
+                    self.transport.poll(0.05)
+            else:
                 if self.rt_factor > 0:
-                    due = self.t0_wall + best.t * self.plan.tick / self.rt_factor
+                    due = self.t0_wall + bt * tick / self.rt_factor
                     delay = due - time.time()
                     if delay > 0:
                         time.sleep(delay)
                 best.step(inputs)
-                with self.cond:
+                with lock:
                     best.prune()
-            now = time.monotonic()
+            now = monotonic()
             if now >= next_status:
                 next_status = now + self.status_interval
                 self.publish_status()

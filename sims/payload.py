@@ -613,19 +613,47 @@ def _as(name: str, x, shape: tuple[int, ...]) -> np.ndarray:
     return a
 
 
-@numba.njit(cache=True)
-def _finite_inputs(att, attv, plat, wind, ref_pos, ref_vel):
-    """Are all the inputs of :meth:`Payload.advance` finite? (validation, not physics)"""
+#: offsets in the flat input vector of :meth:`Payload.advance`: attach_pos (2,3), attach_vel
+#: (2,3), ref_pos (2,3), ref_vel (2,3), wind (3,), then platforms (P,7)
+U_ATT, U_ATTV, U_REF, U_REFV, U_WIND, U_PLAT = 0, 6, 12, 18, 24, 27
+
+
+def input_size(npl: int) -> int:
+    """Length of the flat input vector of :meth:`Payload.advance` for npl platforms."""
+    return U_PLAT + 7 * npl
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _advance(pos, vel, frc, W, prm, u, nsteps, h, dt, ref_dt, advance_attach, attach, attach_vel,
+             f_sum, cn_sum, cn_last, f_tmp, cn_tmp, b):
+    """One exchange period dt (s) in one call: validate the flat inputs u (:data:`U_ATT` …),
+    run :func:`_integrate` (nsteps of h), move the attachment points to the end of the period
+    (``attach`` = att + attv·dt, or att when not advance_attach; ``attach_vel`` = attv) and
+    fill the output buffer b (:func:`_pack`) with the reference points ref_pos + ref_vel·ref_dt.
+    Returns 0, 1 (a non-finite input: nothing is changed) or 2 (the integration diverged)."""
     s = 0.0
+    for i in range(u.shape[0]):
+        s += u[i] * 0.0
+    if s != 0.0:
+        return 1
+    npl = (u.shape[0] - U_PLAT) // 7
+    att = u[U_ATT:U_ATTV].reshape((2, 3))
+    attv = u[U_ATTV:U_REF].reshape((2, 3))
+    wind = u[U_WIND:U_PLAT]
+    plat = u[U_PLAT:].reshape((npl, 7))
+    _integrate(pos, vel, frc, nsteps, h, att, attv, plat, wind, prm, f_sum, cn_sum, cn_last, f_tmp, cn_tmp, W)
+    if not math.isfinite(pos[0, 0] + pos[-1, 2]):
+        return 2
+    ref = np.empty((2, 3))
+    refv = np.empty((2, 3))
     for c in range(2):
         for d in range(3):
-            s += att[c, d] * 0.0 + attv[c, d] * 0.0 + ref_pos[c, d] * 0.0 + ref_vel[c, d] * 0.0
-    for d in range(3):
-        s += wind[d] * 0.0
-    for j in range(plat.shape[0]):
-        for d in range(7):
-            s += plat[j, d] * 0.0
-    return s == 0.0
+            attach[c, d] = att[c, d] + attv[c, d] * dt if advance_attach else att[c, d]
+            attach_vel[c, d] = attv[c, d]
+            refv[c, d] = u[U_REFV + 3 * c + d]
+            ref[c, d] = u[U_REF + 3 * c + d] + refv[c, d] * ref_dt
+    _pack(pos, vel, attach, attach_vel, ref, refv, f_sum, cn_sum, cn_last, 1.0 / nsteps, b)
+    return 0
 
 
 def swing_angle(attach, attach_vel, bar_ends, bar_vel, ref_pos=None, ref_vel=None) -> tuple[float, float]:
@@ -877,48 +905,58 @@ class Payload:
             if plat.ndim != 2 or plat.shape[1] != 7:
                 raise ValueError(f"platforms: expected shape (P, 7), got {plat.shape}")
         w = self._zero3 if wind is None else _as("wind", wind, (3,))
-        rp = None if ref_pos is None else _as("ref_pos", ref_pos, (2, 3))
-        rv = None if ref_vel is None else _as("ref_vel", ref_vel, (2, 3))
-        b = self._advance(dt, att, attv, plat, w, rp, rv, advance_attach)
-        return self._wrap(b, plat.shape[0])
+        npl = plat.shape[0]
+        u = np.empty(input_size(npl))
+        u[U_ATT:U_ATTV] = att.ravel()
+        u[U_ATTV:U_REF] = attv.ravel()
+        if ref_pos is None:  # the attachment points at the end of the period
+            u[U_REF:U_REFV] = att.ravel()
+            u[U_REFV:U_WIND] = attv.ravel()
+            ref_dt = dt if advance_attach else 0.0
+        else:
+            u[U_REF:U_REFV] = _as("ref_pos", ref_pos, (2, 3)).ravel()
+            u[U_REFV:U_WIND] = attv.ravel() if ref_vel is None else _as("ref_vel", ref_vel, (2, 3)).ravel()
+            ref_dt = 0.0
+        u[U_WIND:U_PLAT] = w
+        u[U_PLAT:] = plat.ravel()
+        return self._wrap(self._run(dt, u, ref_dt, advance_attach), npl)
 
-    def advance(self, dt: float, attach_pos: np.ndarray, attach_vel: np.ndarray, platforms: np.ndarray,
-                wind: np.ndarray, ref_pos: np.ndarray, ref_vel: np.ndarray) -> np.ndarray:
-        """:meth:`step` for callers that hold their inputs as arrays already (the payload node):
-        the same integration and outputs, without building :class:`PayloadOutputs`.
+    def advance(self, dt: float, u: np.ndarray) -> np.ndarray:
+        """:meth:`step` for callers that hold their inputs in one flat array already (the payload
+        node): the same integration and outputs in one compiled call, without building
+        :class:`PayloadOutputs`.
 
-        Inputs as in :meth:`step`, each a C-contiguous float64 array: attach_pos, attach_vel,
-        ref_pos, ref_vel (2,3); platforms (P,7) (P may be 0); wind (3,). Non-finite inputs raise
-        ValueError naming the input, as in :meth:`step`. Returns the fresh flat output buffer,
-        laid out as :meth:`output_layout` gives."""
+        u: C-contiguous float64 (:func:`input_size` (P),), laid out as :data:`U_ATT` … gives:
+        attach_pos, attach_vel (2,3) at the start of the period; ref_pos, ref_vel (2,3) the
+        UAV positions and velocities at the start of the period (the outputs use ref_pos +
+        ref_vel·dt, the end of the period); wind (3,); platforms (P,7) as in :meth:`step`.
+        Non-finite inputs raise ValueError naming the input, as in :meth:`step`. Returns the
+        fresh flat output buffer, laid out as :meth:`output_layout` gives."""
         if not dt > 0.0:
             raise ValueError(f"dt: expected a positive exchange period in s, got {dt}")
-        if not _finite_inputs(attach_pos, attach_vel, platforms, wind, ref_pos, ref_vel):
-            _as("attach_pos", attach_pos, (2, 3))
-            _as("attach_vel", attach_vel, (2, 3))
-            _as("wind", wind, (3,))
-            _as("ref_pos", ref_pos, (2, 3))
-            _as("ref_vel", ref_vel, (2, 3))
-        return self._advance(dt, attach_pos, attach_vel, platforms, wind, ref_pos, ref_vel, True)
+        return self._run(dt, u, dt, True)
 
-    def _advance(self, dt, att, attv, plat, w, ref_pos, ref_vel, advance_attach) -> np.ndarray:
+    def _run(self, dt: float, u: np.ndarray, ref_dt: float, advance_attach: bool) -> np.ndarray:
         n, h = self._inner.get(dt) or self._inner_cache(dt)
-        cn_sum, cn_last, cn_tmp = self._cn_bufs(plat.shape[0])
-        _integrate(
-            self.pos, self.vel, self._frc, n, h, att, attv, plat, w, self.prm,
-            self._f_sum, cn_sum, cn_last, self._f_tmp, cn_tmp, self._work,
-        )
-        if not math.isfinite(self.pos[0, 0] + self.pos[-1, 2]):
+        npl = (u.shape[0] - U_PLAT) // 7
+        cn_sum, cn_last, cn_tmp = self._cn_bufs(npl)
+        size = self._bsize.get(npl)
+        if size is None:
+            size = self._bsize[npl] = self.output_layout(self.nc, npl)["size"]
+        b = np.empty(size)  # one fresh buffer per call
+        r = _advance(self.pos, self.vel, self._frc, self._work, self.prm, u, n, h, dt, ref_dt, advance_attach,
+                     self.attach, self.attach_vel, self._f_sum, cn_sum, cn_last, self._f_tmp, cn_tmp, b)
+        if r == 1:
+            for name, lo, hi in (("attach_pos", U_ATT, U_ATTV), ("attach_vel", U_ATTV, U_REF), ("ref_pos", U_REF, U_REFV),
+                                 ("ref_vel", U_REFV, U_WIND), ("wind", U_WIND, U_PLAT), ("platforms", U_PLAT, len(u))):
+                if not np.all(np.isfinite(u[lo:hi])):
+                    raise ValueError(f"{name}: expected finite values, got {u[lo:hi].tolist()}")
+        if r == 2:
             raise FloatingPointError(
                 f"payload integration diverged at t={self.t:.4f} s (inner_dt={h:g} s): reduce inner_dt"
             )
         self.t += dt
-        end_att = att + attv * dt if advance_attach else att.copy()
-        self.attach = end_att
-        self.attach_vel = attv.copy()
-        rp = end_att if ref_pos is None else ref_pos
-        rv = attv if ref_vel is None else ref_vel
-        return self._pack_buffer(self._f_sum, cn_sum, cn_last, 1.0 / n, rp, rv)
+        return b
 
     def _inner_cache(self, dt: float) -> tuple[int, float]:
         nh = self._inner[dt] = self.inner_steps(dt)

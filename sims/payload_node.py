@@ -34,7 +34,18 @@ import numpy as np
 from barlift.bus.messages import EnvWind, PayloadAttach, PayloadCables, PayloadState, UavState, UgvState
 from barlift.bus.node import Node
 from barlift.sims.frames import quat_to_matrix
-from barlift.sims.payload import Payload, PayloadOutputs, stability_limit
+from barlift.sims.payload import (
+    U_ATT,
+    U_ATTV,
+    U_PLAT,
+    U_REF,
+    U_REFV,
+    U_WIND,
+    Payload,
+    PayloadOutputs,
+    input_size,
+    stability_limit,
+)
 
 _PARAMS = {"cables_period"}
 _NO_PLATFORM = np.array([0.0, 0.0, -1.0e9, 0.0, 0.0, 0.0, 0.0])
@@ -82,12 +93,16 @@ class PayloadNode(Node):
         self.output_periods = {"payload/cables": self.cables_period}
         self.offsets = [float(scenario.uav[str(i)].attach_offset) for i in (1, 2)]
         self.model: Payload | None = None
-        self._ref = np.zeros((2, 3))
-        self._ref_vel = np.zeros((2, 3))
-        self._att = np.zeros((2, 3))
-        self._attv = np.zeros((2, 3))
-        self._plat = np.tile(_NO_PLATFORM, (2, 1))
-        self._wind = np.zeros(3)
+        # the model's flat input vector (Payload.advance) and views of its parts
+        self._u = np.zeros(input_size(2))
+        u = self._u
+        self._att = u[U_ATT:U_ATTV].reshape(2, 3)
+        self._attv = u[U_ATTV:U_REF].reshape(2, 3)
+        self._ref = u[U_REF:U_REFV].reshape(2, 3)
+        self._ref_vel = u[U_REFV:U_WIND].reshape(2, 3)
+        self._wind = u[U_WIND:U_PLAT]
+        self._plat = u[U_PLAT:].reshape(2, 7)
+        self._plat[:] = _NO_PLATFORM
         self._steps = 0
         self._dt: float | None = None
         self._layout: dict | None = None  # Payload.output_layout of the flat output buffer
@@ -174,7 +189,7 @@ class PayloadNode(Node):
             self._read_ugv(j, inputs.get(f"ugv/{j + 1}/state"), t)
         w = inputs.get("env/wind")
         self._wind[:] = w.velocity if w is not None else 0.0
-        b = m.advance(dt, self._att, self._attv, self._plat, self._wind, self._ref + self._ref_vel * dt, self._ref_vel)
+        b = m.advance(dt, self._u)
         self._steps += 1
         self._dt = dt
         stamp = t + dt
