@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import heapq
 import json
-import math
 import struct
 import threading
 from pathlib import Path
@@ -30,7 +29,7 @@ from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, Writer
 
 from barlift.bus import codec, messages
-from barlift.bus.engine import Plan, needed
+from barlift.bus.engine import Plan
 
 
 def _schema_for(topic: str) -> tuple[str, dict]:
@@ -112,20 +111,19 @@ class RecordFilter:
 
     def _want_entry(self, topic: str):
         """What :meth:`wants` needs for ``topic``: False (never), True (always), or, for a
-        recorded periodic topic, (L, pp, rp, table): producer period pp, record period rp and the
-        residue table of :func:`needed` over [0, L), L = lcm(pp, rp), in steps of pp."""
+        recorded periodic topic, (L, pp, table): the recorder's part of the plan's
+        :meth:`~barlift.bus.engine.Plan.users_table` (table None: not tabulated)."""
         if topic.startswith("_"):
             return False
         if topic.startswith("node/") or topic == "run/events":
             return True
-        rp = self.plan.record.get(topic)
-        if rp is None:
+        if topic not in self.plan.record:
             # sporadic topics are recorded; produced topics only if selected for recording
             return topic not in self.plan.producers
-        pp = self.plan.producers[topic][1]
-        L = math.lcm(pp, rp)
-        tbl = tuple(needed(k * pp, pp, rp) for k in range(L // pp)) if L // pp <= 1 << 16 else None
-        return L, pp, rp, tbl
+        e = self.plan.users_table(topic)
+        if e is None:
+            return 1, self.plan.producers[topic][1], None
+        return e[0], e[1], tuple(rec for _, rec in e[2])
 
     def wants(self, topic: str, stamp: int | None) -> bool:
         e = self._want.get(topic)
@@ -135,10 +133,10 @@ class RecordFilter:
             return e
         if stamp is None:
             return True
-        L, pp, rp, tbl = e
+        L, pp, tbl = e
         if tbl is not None and stamp % pp == 0:
             return tbl[(stamp % L) // pp]
-        return needed(stamp, pp, rp)
+        return self.plan.stamp_users(topic, stamp)[1]
 
 
 class Recorder:

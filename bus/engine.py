@@ -119,44 +119,45 @@ class Plan:
                     sec = v
             self.record[topic] = max(pp, int(round(sec / self.tick)) if sec > 0 else pp)
 
-    def _topic_needed(self, topic: str, s: int) -> bool:
+    def stamp_users(self, topic: str, s: int) -> tuple[tuple[str, ...], bool]:
+        """Who uses the sample of ``topic`` stamped ``s``: (the consumer nodes whose steps take
+        it, does the recorder keep it?) — the rule of :func:`needed` for each of them."""
         pp = self.producers[topic][1]
-        if topic in self.record and needed(s, pp, self.record[topic]):
-            return True
-        return any(needed(s, pp, pc) for _, pc in self.consumers.get(topic, ()))
+        users = tuple(n for n, pc in self.consumers.get(topic, ()) if needed(s, pp, pc))
+        rp = self.record.get(topic)
+        return users, rp is not None and needed(s, pp, rp)
 
-    def _need_table(self, topic: str):
-        """Residue table of :meth:`topic_needed`: whether stamp s (a multiple of the producer
-        period pp) is needed depends only on s mod L, L = lcm(pp, every consumer period, the
-        recorder period), so it is tabulated once over [0, L) in steps of pp."""
-        pp = self.producers[topic][1]
-        pcs = {pc for _, pc in self.consumers.get(topic, ())}
-        if topic in self.record:
-            pcs.add(self.record[topic])
-        L = math.lcm(pp, *pcs)
-        if L // pp > 1 << 16:
-            return None
-        return L, pp, tuple(self._topic_needed(topic, k * pp) for k in range(L // pp))
+    def users_table(self, topic: str):
+        """(L, pp, table) with ``table[(s % L) // pp]`` = :meth:`stamp_users` (topic, s) for every
+        stamp s that is a multiple of the producer period pp: it depends only on s mod L, L =
+        lcm(pp, every consumer period, the record period), so it is tabulated once over [0, L)
+        in steps of pp. None when L / pp > 65536 (use :meth:`stamp_users`). Built from the
+        recording selection as it is now (call after :meth:`set_recording`); cached."""
+        e = self._need.get(topic, False)
+        if e is False:
+            pp = self.producers[topic][1]
+            pcs = {pc for _, pc in self.consumers.get(topic, ())}
+            if topic in self.record:
+                pcs.add(self.record[topic])
+            L = math.lcm(pp, *pcs)
+            e = None if L // pp > 1 << 16 else (L, pp, tuple(self.stamp_users(topic, k * pp) for k in range(L // pp)))
+            self._need[topic] = e
+        return e
 
     def need_table(self, topic: str):
         """(L, table) such that a stamp s that is a multiple of the producer period pp is needed
-        iff ``table[(s % L) // pp]`` (:meth:`topic_needed`); None when L is too large to tabulate.
-        Built from the recording selection as it is now (call after :meth:`set_recording`)."""
-        e = self._need.get(topic, False)
-        if e is False:
-            e = self._need[topic] = self._need_table(topic)
-        return None if e is None else (e[0], e[2])
+        iff ``table[(s % L) // pp]`` (:meth:`topic_needed`); None when not tabulated."""
+        e = self.users_table(topic)
+        return None if e is None else (e[0], tuple(bool(u) or r for u, r in e[2]))
 
     def topic_needed(self, topic: str, s: int) -> bool:
         """Will some consumer (or the recorder) ever use the sample of ``topic`` stamped ``s``?"""
-        e = self._need.get(topic, False)
-        if e is False:
-            e = self._need[topic] = self._need_table(topic)
-        if e is not None:
-            L, pp, tbl = e
-            if s % pp == 0:
-                return tbl[(s % L) // pp]
-        return self._topic_needed(topic, s)
+        e = self.users_table(topic)
+        if e is not None and s % e[1] == 0:
+            users, rec = e[2][(s % e[0]) // e[1]]
+        else:
+            users, rec = self.stamp_users(topic, s)
+        return bool(users) or rec
 
 
 class Transport:

@@ -7,8 +7,8 @@ Samples published by this process reach its own nodes in memory (subscribers acc
 samples only), so a topic costs one Zenoh hop per consuming process and nothing locally.
 
 Lockstep routing. A periodic sample goes to ``_in/<node>/<topic>`` of each node of another
-process that uses its stamp (the needed-stamp rule, tabulated per topic over the LCM of the
-periods): no process receives a stamp it would drop. A process reads its nodes' inboxes
+process that uses its stamp (the needed-stamp rule, from the plan's per-topic table over the
+LCM of the periods, :meth:`Plan.users_table`): no process receives a stamp it would drop. A process reads its nodes' inboxes
 itself: its engine thread blocks on one Zenoh FIFO channel (``_in/<node>/**``, GIL released)
 when no local node can step, so a sample costs no Python callback thread and no GIL hand-over
 while a node computes (a process hosting several nodes collects their inboxes through
@@ -30,7 +30,6 @@ data route exists and no t = 0 sample can be lost.
 
 from __future__ import annotations
 
-import math
 import queue
 import threading
 import time
@@ -39,7 +38,7 @@ import msgspec
 import zenoh
 
 from . import codec
-from .engine import Transport, needed
+from .engine import Transport
 from .session import key
 
 _JSON = msgspec.json
@@ -66,7 +65,7 @@ class ZenohTransport(Transport):
         #: lockstep: the engine reads the inbox itself (:meth:`poll`) instead of waiting
         self.polls = False
         self.lockstep = True
-        self._fan: dict[str, tuple] = {}  # topic -> (L, pp, table of (inbox publishers, recorded?))
+        self._fans: dict[str, tuple] = {}  # topic -> (L, pp, table of (inbox publishers, recorded?))
         self._in_pubs: dict[tuple[str, str], zenoh.Publisher] = {}
         self._inbox = None
         self._queue: queue.SimpleQueue | None = None
@@ -121,7 +120,7 @@ class ZenohTransport(Transport):
         if self.lockstep:
             for r in engine.runners:
                 for tp in r.spec.outputs:
-                    self._fan[tp] = self._fan_table(tp)
+                    self._fans[tp] = self._fan_table(tp)
 
     # -- lockstep inbox ----------------------------------------------------------------------
     def _wake_loop(self) -> None:
@@ -198,31 +197,22 @@ class ZenohTransport(Transport):
             self._batch_pub.put(_MSGPACK.encode(batch))
 
     def _recorded(self, topic: str, stamp: int) -> bool:
-        plan = self.engine.plan
-        rp = plan.record.get(topic)
-        return self.recorder_remote and rp is not None and needed(stamp, plan.producers[topic][1], rp)
+        return self.recorder_remote and self.engine.plan.stamp_users(topic, stamp)[1]
 
-    def _fan_list(self, topic: str, stamp: int) -> tuple:
-        """Where a periodic sample of ``topic`` stamped ``stamp`` goes (lockstep): (the inbox
-        publishers of every node of another process that uses the stamp, recorded?)."""
-        plan = self.engine.plan
-        pp = plan.producers[topic][1]
-        out = [self._in_pub(n, topic) for n, pc in plan.consumers.get(topic, ())
-               if n not in self._local and needed(stamp, pp, pc)]
-        return tuple(out), self._recorded(topic, stamp)
+    def _fan(self, topic: str, users: tuple[str, ...], rec: bool) -> tuple:
+        """Where a periodic sample goes (lockstep), from the plan's users of its stamp
+        (:meth:`Plan.stamp_users`): (the inbox publishers of the users in other processes,
+        recorded by the remote recorder?)."""
+        return tuple(self._in_pub(n, topic) for n in users if n not in self._local), self.recorder_remote and rec
 
     def _fan_table(self, topic: str):
-        """(L, pp, table): :meth:`_fan_list` of every stamp s = k·pp over one period L of the
-        pattern (lcm of the producer, consumer and record periods)."""
-        plan = self.engine.plan
-        pp = plan.producers[topic][1]
-        pers = [pc for _, pc in plan.consumers.get(topic, ())]
-        if topic in plan.record:
-            pers.append(plan.record[topic])
-        L = math.lcm(pp, *pers)
-        if L // pp > 1 << 16:
+        """(L, pp, table): :meth:`_fan` of every stamp over one period of the plan's
+        :meth:`Plan.users_table`; None when the plan does not tabulate it."""
+        e = self.engine.plan.users_table(topic)
+        if e is None:
             return None
-        return L, pp, tuple(self._fan_list(topic, k * pp) for k in range(L // pp))
+        L, pp, tbl = e
+        return L, pp, tuple(self._fan(topic, users, rec) for users, rec in tbl)
 
     def declare_publisher(self, topic: str):
         if topic not in self.pubs:
@@ -250,11 +240,9 @@ class ZenohTransport(Transport):
     def _remote_consumer_needs(self, topic: str, stamp: int) -> bool:
         """Does a node of another process use this sample (lockstep needed-stamp rule)?"""
         plan = self.engine.plan
-        prod = plan.producers.get(topic)
-        if prod is None:
+        if topic not in plan.producers:
             return True
-        pp = prod[1]
-        return any(n not in self._local and needed(stamp, pp, pc) for n, pc in plan.consumers.get(topic, ()))
+        return any(n not in self._local for n in plan.stamp_users(topic, stamp)[0])
 
     def _put(self, pub, data: bytes, att: bytes) -> None:
         if self.shm_provider is not None:
@@ -271,13 +259,13 @@ class ZenohTransport(Transport):
             return
         att = codec.pack_stamp(stamp)
         if periodic and self.lockstep:
-            e = self._fan.get(topic)
+            e = self._fans.get(topic)
             if e is None:
-                e = self._fan[topic] = self._fan_table(topic)
+                e = self._fans[topic] = self._fan_table(topic)
             if e is not None and stamp % e[1] == 0:
                 pubs, rec = e[2][(stamp % e[0]) // e[1]]
             else:
-                pubs, rec = self._fan_list(topic, stamp)
+                pubs, rec = self._fan(topic, *self.engine.plan.stamp_users(topic, stamp))
             for pub in pubs:
                 self._put(pub, data, att)
             if rec:

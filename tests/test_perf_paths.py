@@ -100,7 +100,7 @@ def test_xcell_state_equals_the_frames_definition():
 
 
 def test_payload_advance_equals_step():
-    from barlift.sims.payload import Payload, PayloadParams
+    from barlift.sims.payload import U_ATT, U_ATTV, U_PLAT, U_REF, U_REFV, U_WIND, Payload, PayloadParams, input_size
 
     a, b = (Payload(PayloadParams(), rho=1.151, g=9.7917) for _ in range(2))
     att = np.array([[0.0, -2.0, 10.0], [0.0, 2.0, 10.0]])
@@ -113,7 +113,10 @@ def test_payload_advance_equals_step():
     for _ in range(20):
         ref_pos = att + attv * 0.003
         o = a.step(0.003, att, attv, plat, wind, ref_pos=ref_pos, ref_vel=attv)
-        buf = b.advance(0.003, att, attv, plat, wind, ref_pos, attv)
+        u = np.empty(input_size(2))
+        u[U_ATT:U_ATTV], u[U_ATTV:U_REF], u[U_WIND:U_PLAT], u[U_PLAT:] = att.ravel(), attv.ravel(), wind, plat.ravel()
+        u[U_REF:U_REFV], u[U_REFV:U_WIND] = att.ravel(), attv.ravel()  # the UAVs at the start: ref_pos + ref_vel dt
+        buf = b.advance(0.003, u)
         assert _bits(buf[0:6]) == _bits(o.attach_force) and _bits(buf[6:12]) == _bits(o.attach_point)
         assert _bits(buf[12:27]) == _bits(np.concatenate([o.bar_ends.ravel(), o.bar_end_velocities.ravel(), o.bar_center]))
         assert _bits(buf[27:31]) == _bits([o.bar_yaw, o.bar_pitch, o.alpha, o.alpha_dot])
@@ -121,8 +124,9 @@ def test_payload_advance_equals_step():
         assert _bits(buf[lay["cb"]:]) == _bits(o.cables)
         att = att + attv * 0.003
     assert _bits(a.pos) == _bits(b.pos) and _bits(a.vel) == _bits(b.vel)
-    with pytest.raises(ValueError, match="attach_pos"):
-        b.advance(0.003, np.full((2, 3), np.nan), attv, plat, wind, att, attv)
+    u[U_ATTV + 4] = np.nan
+    with pytest.raises(ValueError, match="attach_vel"):
+        b.advance(0.003, u)
 
 
 def test_topic_needed_table_equals_the_rule():
