@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import heapq
 import json
+import os
 import struct
 import threading
 from pathlib import Path
@@ -288,6 +289,23 @@ def msgspec_decode_meta(data: bytes):
     return msgspec.msgpack.decode(data, type=messages.RunMeta)
 
 
+def _widen_pipe(fd: int, size: int = 1 << 20) -> None:
+    """Let a pipe hold ``size`` bytes (Linux F_SETPIPE_SZ; 64 KiB by default), so that the
+    nodes' process can hand over a whole batch while the recorder process still compresses
+    the previous one instead of blocking in the write. Best effort: the limit may be lower."""
+    import fcntl
+
+    setsz = getattr(fcntl, "F_SETPIPE_SZ", None)
+    if setsz is None:
+        return
+    for sz in (size, size // 4):
+        try:
+            fcntl.fcntl(fd, setsz, sz)
+            return
+        except OSError:
+            continue
+
+
 class RecorderProcess:
     """A :class:`Recorder` in a child process, for in-process runs: the nodes' process only
     filters the samples (:class:`RecordFilter`, the same rule) and sends them in batches over a
@@ -314,6 +332,7 @@ class RecorderProcess:
         self._filter = RecordFilter(plan)
         ctx = mp.get_context("fork")
         r, self._conn = ctx.Pipe(duplex=False)
+        _widen_pipe(self._conn.fileno())
         self._res, res_w = ctx.Pipe(duplex=False)
         self.proc = ctx.Process(target=_recorder_child, args=(r, res_w, str(path), plan, meta, (self._conn, self._res)),
                                 daemon=True, name="barlift-recorder")
@@ -393,6 +412,10 @@ def _recorder_child(conn, res, path: str, plan: Plan, meta, parent_ends=()) -> N
         c.close()
     for s in (signal.SIGINT, signal.SIGTERM):
         signal.signal(s, signal.SIG_IGN)
+    try:  # background work: where both cores are busy, the simulation goes first (the pipe buffers)
+        os.nice(5)
+    except OSError:
+        pass
     out: dict = {}
     rec = None
     try:
