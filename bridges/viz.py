@@ -19,6 +19,10 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
+from functools import lru_cache
+from itertools import chain, repeat
+from math import isfinite
+from operator import is_
 from typing import Any
 
 import numpy as np
@@ -32,7 +36,7 @@ from barlift.bus.messages import (
     UgvState,
 )
 from barlift.bus.node import Node
-from barlift.sims.frames import euler_to_quat, quat_to_matrix
+from barlift.sims.frames import nb_euler_to_quat, nb_matvec3, nb_quat_to_matrix
 
 WORLD = "world"
 
@@ -74,30 +78,81 @@ DIGITS = 4
 
 
 def _vec3(v: Sequence[float]) -> dict:
-    return {"x": round(_f(v[0]), DIGITS), "y": round(_f(v[1]), DIGITS), "z": round(_f(v[2]), DIGITS)}
+    x, y, z = float(v[0]), float(v[1]), float(v[2])
+    if not (isfinite(x) and isfinite(y) and isfinite(z)):
+        x, y, z = _f(x), _f(y), _f(z)
+    return {"x": round(x, DIGITS), "y": round(y, DIGITS), "z": round(z, DIGITS)}
+
+
+def _size3(v: Sequence[float]) -> dict:
+    """:func:`_vec3` of a size: the first sizes seen as tuples (the constant ones) are converted
+    once and kept (a copy is handed out)."""
+    if type(v) is tuple:
+        try:
+            d = _SIZES.get(v)
+        except TypeError:  # unhashable entries
+            return _vec3(v)
+        if d is None:
+            d = _vec3(v)
+            if len(_SIZES) < 64:
+                _SIZES[v] = d
+        return dict(d)
+    return _vec3(v)
+
+
+_SIZES: dict[tuple, dict] = {}
+
+
+def _unit_wxyz(q_wxyz: Sequence[float]) -> tuple[float, float, float, float]:
+    """Normalised ``[w, x, y, z]`` as a tuple of floats (identity when zero or non-finite)."""
+    w, x, y, z = q_wxyz
+    w, x, y, z = float(w), float(x), float(y), float(z)
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    if not (isfinite(n) and n > 1e-12):
+        return (1.0, 0.0, 0.0, 0.0)
+    return (w / n, x / n, y / n, z / n)
 
 
 def _unit_q(q_wxyz: Sequence[float]) -> np.ndarray:
     """Normalised ``[w, x, y, z]`` (identity when zero or non-finite)."""
-    w, x, y, z = (float(c) for c in q_wxyz)
-    n = math.sqrt(w * w + x * x + y * y + z * z)
-    if not (math.isfinite(n) and n > 1e-12):
-        return np.array([1.0, 0.0, 0.0, 0.0])
-    return np.array([w / n, x / n, y / n, z / n])
+    return np.array(_unit_wxyz(q_wxyz))
+
+
+_IDENTITY_Q = (1.0, 0.0, 0.0, 0.0)
 
 
 def _quat(q_wxyz: Sequence[float]) -> dict:
     """barlift ``[w, x, y, z]`` -> Foxglove ``{x, y, z, w}`` (normalised; identity if zero)."""
-    q = _unit_q(q_wxyz)
-    return {"x": float(q[1]), "y": float(q[2]), "z": float(q[3]), "w": float(q[0])}
+    if q_wxyz is _IDENTITY_Q:  # the default orientation: already a unit quaternion
+        return {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}
+    w, x, y, z = _unit_wxyz(q_wxyz)
+    return {"x": x, "y": y, "z": z, "w": w}
 
 
 def _color(name_or_rgba: str | Sequence[float]) -> dict:
-    c = COLORS.get(name_or_rgba, COLORS["uav"]) if isinstance(name_or_rgba, str) else name_or_rgba
+    if isinstance(name_or_rgba, str):
+        c = COLORS.get(name_or_rgba, COLORS["uav"])
+        hit = _NAMED.get(name_or_rgba)
+        if hit is not None and hit[0] == c:  # converted before (and COLORS still holds that colour)
+            return dict(hit[1])
+        key = tuple(c)
+        d = _color_of(key)
+        _NAMED[name_or_rgba] = (key, d)
+        return dict(d)
+    return dict(_color_of(tuple(name_or_rgba)))
+
+
+#: colour name -> (the COLORS entry it was converted from, as a tuple; its ``foxglove.Color``)
+_NAMED: dict[str, tuple[Any, dict]] = {}
+
+
+@lru_cache(maxsize=64)
+def _color_of(c: tuple) -> dict:
+    """``foxglove.Color`` of an RGBA tuple (cached: copy before handing it out)."""
     return {"r": _f(c[0]), "g": _f(c[1]), "b": _f(c[2]), "a": _f(c[3])}
 
 
-def _pose(position: Sequence[float], q_wxyz: Sequence[float] = (1.0, 0.0, 0.0, 0.0)) -> dict:
+def _pose(position: Sequence[float], q_wxyz: Sequence[float] = _IDENTITY_Q) -> dict:
     return {"position": _vec3(position), "orientation": _quat(q_wxyz)}
 
 
@@ -105,24 +160,30 @@ IDENTITY_POSE = {"position": {"x": 0.0, "y": 0.0, "z": 0.0}, "orientation": {"x"
 
 
 def _yaw_quat(yaw: float) -> list[float]:
-    return euler_to_quat(0.0, 0.0, float(yaw)).tolist()
+    return _euler_quat(0.0, 0.0, float(yaw))
 
 
-def cube(position, size, color, q_wxyz=(1.0, 0.0, 0.0, 0.0)) -> dict:
+def _euler_quat(roll: float, pitch: float, yaw: float) -> list[float]:
+    """:func:`barlift.sims.frames.euler_to_quat` as a list (its scalar version ``nb_euler_to_quat``,
+    the same numbers: tests/test_perf_paths.py)."""
+    return list(nb_euler_to_quat(roll, pitch, yaw))
+
+
+def cube(position, size, color, q_wxyz=_IDENTITY_Q) -> dict:
     """``foxglove.CubePrimitive`` centred at ``position`` (m), ``size`` [x, y, z] (m)."""
-    return {"pose": _pose(position, q_wxyz), "size": _vec3(size), "color": _color(color)}
+    return {"pose": _pose(position, q_wxyz), "size": _size3(size), "color": _color(color)}
 
 
 def sphere(position, size, color) -> dict:
     """``foxglove.SpherePrimitive`` (``size`` = diameters along x, y, z, m)."""
-    if np.isscalar(size):
+    if isinstance(size, float) or np.isscalar(size):
         size = (size, size, size)
-    return {"pose": _pose(position), "size": _vec3(size), "color": _color(color)}
+    return {"pose": _pose(position), "size": _size3(size), "color": _color(color)}
 
 
-def cylinder(position, size, color, q_wxyz=(1.0, 0.0, 0.0, 0.0)) -> dict:
+def cylinder(position, size, color, q_wxyz=_IDENTITY_Q) -> dict:
     """``foxglove.CylinderPrimitive`` (axis = local z, ``size`` = [dx, dy, height])."""
-    return {"pose": _pose(position, q_wxyz), "size": _vec3(size), "bottom_scale": 1.0, "top_scale": 1.0,
+    return {"pose": _pose(position, q_wxyz), "size": _size3(size), "bottom_scale": 1.0, "top_scale": 1.0,
             "color": _color(color)}
 
 
@@ -133,13 +194,39 @@ def line_strip(points, color, thickness: float = 0.03) -> dict:
             "points": _points(points), "color": _color(color), "colors": [], "indices": []}
 
 
+_DICT_ONLY = {dict}
+_LEN3 = {3}
+
+
+class _Point3List(list):
+    """A list of ``foxglove.Point3`` dicts (no None): taken as it is by the builders (a kept
+    history, converted point by point when it was appended)."""
+
+
 def _points(points) -> list[dict]:
     """``foxglove.Point3`` dicts of points[3] (as :func:`_vec3`, rounded to :data:`DIGITS`;
     non-finite -> 0), converted in one array operation; points given as dicts are kept."""
-    if any(isinstance(p, dict) for p in points):
+    if type(points) is _Point3List:
+        return list(points)
+    if len(points) and (isinstance(points[0], dict) or isinstance(points[-1], dict)):
+        if set(map(type, points)) == _DICT_ONLY:  # all converted already (a kept history)
+            return list(points)
         return [p if isinstance(p, dict) else _vec3(p) for p in points]
-    a = np.asarray(points, dtype=float).reshape(-1, 3)
-    a = np.round(np.where(np.isfinite(a), a, 0.0), DIGITS)
+    a = None
+    if type(points) is list and points and set(map(len, points)) == _LEN3:
+        try:  # a list of 3-vectors: flattened in one pass (the same floats as np.asarray)
+            a = np.fromiter(chain.from_iterable(points), float, 3 * len(points))
+        except (TypeError, ValueError):
+            a = None
+    if a is None:
+        try:
+            a = np.asarray(points, dtype=float)
+        except (TypeError, ValueError):
+            if any(isinstance(p, dict) for p in points):
+                return [p if isinstance(p, dict) else _vec3(p) for p in points]
+            raise
+    a = a.reshape(-1, 3)
+    a = np.round(a if np.isfinite(a).all() else np.where(np.isfinite(a), a, 0.0), DIGITS)
     return [{"x": x, "y": y, "z": z} for x, y, z in a.tolist()]
 
 
@@ -152,13 +239,20 @@ def text(position, label: str, color="text", font_size: float = 0.4) -> dict:
 def entity(t: float, eid: str, *, frame_id: str = WORLD, cubes=(), spheres=(), cylinders=(), lines=(),
            texts=(), metadata: Mapping[str, Any] | None = None) -> dict:
     """``foxglove.SceneEntity`` with every field present (lifetime 0 = until replaced)."""
+    return _entity(timestamp(t), eid, frame_id=frame_id, cubes=cubes, spheres=spheres, cylinders=cylinders,
+                   lines=lines, texts=texts, metadata=metadata)
+
+
+def _entity(stamp: dict, eid: str, *, frame_id: str = WORLD, cubes=(), spheres=(), cylinders=(), lines=(),
+            texts=(), metadata: Mapping[str, Any] | None = None) -> dict:
+    """:func:`entity` with its ``timestamp`` given (a :func:`timestamp` dict, copied)."""
     return {
-        "timestamp": timestamp(t),
+        "timestamp": dict(stamp),
         "frame_id": frame_id,
         "id": eid,
         "lifetime": {"sec": 0, "nsec": 0},
         "frame_locked": False,
-        "metadata": [{"key": str(k), "value": str(v)} for k, v in (metadata or {}).items()],
+        "metadata": [{"key": str(k), "value": str(v)} for k, v in metadata.items()] if metadata else [],
         "arrows": [],
         "cubes": list(cubes),
         "spheres": list(spheres),
@@ -181,14 +275,31 @@ def _indexed(items) -> list[tuple[int, Any]]:
 
 def _bar_quat_z(p1, p2) -> list[float]:
     """Quaternion turning local z onto the direction p1 -> p2 (z-y-x Euler: yaw, then pitch)."""
-    d = np.asarray(p2, float) - np.asarray(p1, float)
-    return euler_to_quat(0.0, math.atan2(math.hypot(d[0], d[1]), d[2]), math.atan2(d[1], d[0])).tolist()
+    d0, d1, d2 = _diff3(p2, p1)
+    return _euler_quat(0.0, math.atan2(math.hypot(d0, d1), d2), math.atan2(d1, d0))
 
 
 def _bar_quat_x(p1, p2) -> list[float]:
     """Quaternion turning local x onto the direction p1 -> p2 (bar frame: x along the bar)."""
-    d = np.asarray(p2, float) - np.asarray(p1, float)
-    return euler_to_quat(0.0, -math.atan2(d[2], math.hypot(d[0], d[1])), math.atan2(d[1], d[0])).tolist()
+    d0, d1, d2 = _diff3(p2, p1)
+    return _euler_quat(0.0, -math.atan2(d2, math.hypot(d0, d1)), math.atan2(d1, d0))
+
+
+def _floats3(v) -> tuple[float, float, float]:
+    a, b, c = v
+    return float(a), float(b), float(c)
+
+
+def _mid3(a, b) -> tuple[float, float, float]:
+    """0.5·(a + b) of two 3-vectors of floats."""
+    return 0.5 * (a[0] + b[0]), 0.5 * (a[1] + b[1]), 0.5 * (a[2] + b[2])
+
+
+def _diff3(a, b) -> tuple[float, float, float]:
+    """a − b of two 3-vectors, as floats."""
+    a0, a1, a2 = _floats3(a)
+    b0, b1, b2 = _floats3(b)
+    return a0 - b0, a1 - b1, a2 - b2
 
 
 # ---------------------------------------------------------------------------------------------
@@ -230,59 +341,85 @@ def scene_update(
     Returns: the SceneUpdate dict (``deletions`` empty, ``entities`` as listed).
     """
     ents: list[dict] = []
+    ts = timestamp(t)
     for i, (pos, q) in _indexed(uavs):
         key = f"uav{i}"
         col = key if key in COLORS else "uav"
-        up = np.asarray(pos, float)
-        qq = np.asarray(q, float)
-        ents.append(entity(
-            t, key,
-            cubes=[cube(up, uav_size, col, qq)],
-            cylinders=[cylinder(up + _rotate(qq, [0.0, 0.0, 0.5 * uav_size[2] + 0.05]),
-                                (rotor_diameter, rotor_diameter, 0.02), "rotor", qq)],
-            texts=[text(up + np.array([0.0, 0.0, 1.0]), key, col)],
+        up = x, y, z = _floats3(pos)
+        r0, r1, r2 = _rotate3(q, (0.0, 0.0, 0.5 * uav_size[2] + 0.05))
+        ents.append(_entity(
+            ts, key,
+            cubes=[cube(up, uav_size, col, q)],
+            cylinders=[cylinder((x + r0, y + r1, z + r2), (rotor_diameter, rotor_diameter, 0.02), "rotor", q)],
+            texts=[text((x + 0.0, y + 0.0, z + 1.0), key, col)],
         ))
     cab = [line_strip(c, "cable", 0.02) for c in (cables or []) if c is not None and len(c) >= 2]
-    ents.append(entity(t, "cables", lines=cab))
+    ents.append(_entity(ts, "cables", lines=cab))
     if bar_ends is not None:
-        e1, e2 = np.asarray(bar_ends[0], float), np.asarray(bar_ends[1], float)
-        length = float(np.linalg.norm(e2 - e1))
-        ents.append(entity(
-            t, "bar",
-            cylinders=[cylinder(0.5 * (e1 + e2), (bar_diameter, bar_diameter, length), "bar", _bar_quat_z(e1, e2))],
+        e1, e2 = _floats3(bar_ends[0]), _floats3(bar_ends[1])
+        length = float(np.linalg.norm(np.array(_diff3(e2, e1))))
+        ents.append(_entity(
+            ts, "bar",
+            cylinders=[cylinder(_mid3(e1, e2), (bar_diameter, bar_diameter, length), "bar", _bar_quat_z(e1, e2))],
             spheres=[sphere(e1, 2 * bar_diameter, "bar"), sphere(e2, 2 * bar_diameter, "bar")],
         ))
     for j, (pos, heading, h) in _indexed(robots):
         q = _yaw_quat(heading)
         x, y = float(pos[0]), float(pos[1])
         body_h = min(float(robot_size[2]), max(float(h) - float(platform_size[2]), 0.05))
-        ents.append(entity(
-            t, f"ugv{j}",
+        ents.append(_entity(
+            ts, f"ugv{j}",
             cubes=[cube((x, y, 0.5 * body_h), (robot_size[0], robot_size[1], body_h), "robot", q),
                    cube((x, y, float(h) - 0.5 * float(platform_size[2])), platform_size, "platform", q)],
             texts=[text((x, y, float(h) + 0.6), f"ugv{j}", "robot", 0.3)],
         ))
-    ents.append(entity(t, "obstacles", spheres=[sphere(p, obstacle_size, "obstacle") for p in (obstacles or [])]))
-    ref = [p for p in (reference_path or []) if p is not None]
-    ents.append(entity(t, "reference", lines=[line_strip(ref, "reference", 0.04)] if len(ref) >= 2 else []))
-    tr = [p for p in (trail or []) if p is not None]
+    ents.append(_entity(ts, "obstacles", spheres=[sphere(p, obstacle_size, "obstacle") for p in (obstacles or [])]))
+    ref = _present(reference_path)
+    ents.append(_entity(ts, "reference", lines=[line_strip(ref, "reference", 0.04)] if len(ref) >= 2 else []))
+    tr = _present(trail)
     if len(tr) >= 2:
-        ents.append(entity(t, "trail", lines=[line_strip(tr, "trail", 0.03)]))
+        ents.append(_entity(ts, "trail", lines=[line_strip(tr, "trail", 0.03)]))
     if status:
-        anchor = (0.5 * (np.asarray(bar_ends[0], float) + np.asarray(bar_ends[1], float)) + [0.0, 0.0, 1.5]
-                  if bar_ends is not None else (0.0, 0.0, 2.0))
-        ents.append(entity(t, "status", texts=[text(anchor, status, "text", 0.35)], metadata={"status": status}))
+        if bar_ends is not None:
+            c0, c1, c2 = _mid3(_floats3(bar_ends[0]), _floats3(bar_ends[1]))
+            anchor = (c0 + 0.0, c1 + 0.0, c2 + 1.5)
+        else:
+            anchor = (0.0, 0.0, 2.0)
+        ents.append(_entity(ts, "status", texts=[text(anchor, status, "text", 0.35)], metadata={"status": status}))
     return {"deletions": [], "entities": ents}
+
+
+def _present(points) -> list:
+    """The points that are not None, as a new list."""
+    if points is None or len(points) == 0:
+        return []
+    if type(points) is _Point3List:
+        return _Point3List(points)
+    if isinstance(points, list) and not any(map(is_, points, repeat(None))):  # no ==: points may be arrays
+        return list(points)
+    return [p for p in points if p is not None]
 
 
 def _rotate(q_wxyz, v) -> np.ndarray:
     """Body vector ``v`` turned to world by ``q_wxyz`` (normalised)."""
-    return quat_to_matrix(_unit_q(q_wxyz)) @ np.asarray(v, float)
+    return np.array(_rotate3(q_wxyz, v))
+
+
+def _rotate3(q_wxyz, v) -> tuple[float, float, float]:
+    """:func:`_rotate` as a tuple: ``quat_to_matrix(q) @ v`` through the scalar versions of
+    :mod:`barlift.sims.frames` (``nb_quat_to_matrix``, ``nb_matvec3``: the same numbers)."""
+    a, b, c = _floats3(v)
+    return nb_matvec3(nb_quat_to_matrix(*_unit_wxyz(q_wxyz)), a, b, c)
 
 
 def frame_transform(t: float, parent: str, child: str, translation, q_wxyz) -> dict:
     """One ``foxglove.FrameTransform`` (every field present)."""
-    return {"timestamp": timestamp(t), "parent_frame_id": parent, "child_frame_id": child,
+    return _frame_transform(timestamp(t), parent, child, translation, q_wxyz)
+
+
+def _frame_transform(stamp: dict, parent: str, child: str, translation, q_wxyz) -> dict:
+    """:func:`frame_transform` with its ``timestamp`` given (a :func:`timestamp` dict, copied)."""
+    return {"timestamp": dict(stamp), "parent_frame_id": parent, "child_frame_id": child,
             "translation": _vec3(translation), "rotation": _quat(q_wxyz)}
 
 
@@ -295,12 +432,13 @@ def frame_transforms(t: float, uavs=(), bar_ends=None, robots=()) -> list[dict]:
     origin on the platform top above the control point, x along the heading).
     Returns: a list of FrameTransform dicts, UAVs first.
     """
-    out = [frame_transform(t, WORLD, f"uav{i}", pos, q) for i, (pos, q) in _indexed(uavs)]
+    ts = timestamp(t)
+    out = [_frame_transform(ts, WORLD, f"uav{i}", pos, q) for i, (pos, q) in _indexed(uavs)]
     if bar_ends is not None:
-        e1, e2 = np.asarray(bar_ends[0], float), np.asarray(bar_ends[1], float)
-        out.append(frame_transform(t, WORLD, "bar", 0.5 * (e1 + e2), _bar_quat_x(e1, e2)))
+        e1, e2 = _floats3(bar_ends[0]), _floats3(bar_ends[1])
+        out.append(_frame_transform(ts, WORLD, "bar", _mid3(e1, e2), _bar_quat_x(e1, e2)))
     for j, (pos, heading, h) in _indexed(robots):
-        out.append(frame_transform(t, WORLD, f"ugv{j}", (pos[0], pos[1], h), _yaw_quat(heading)))
+        out.append(_frame_transform(ts, WORLD, f"ugv{j}", (pos[0], pos[1], h), _yaw_quat(heading)))
     return out
 
 
@@ -338,9 +476,14 @@ class VizNode(Node):
         self.inputs.update({f"ugv/{j}/state": UgvState for j in self.ugv_ids})
         self.inputs.update({"env/obstacles": EnvObstacles, "controller/status": ControllerStatus})
         self.outputs = {"viz/scene": dict, "viz/tf": dict}
-        self._ref: list[dict] = []  # reference / bar-centre history, as Point3 dicts
-        self._trail: list[dict] = []
+        self._ref = _Point3List()  # reference / bar-centre history, as Point3 dicts
+        self._trail = _Point3List()
         self._next_trail = 0.0
+
+    def warmup(self) -> None:
+        """Load the compiled frame helpers (numba cache) before t = 0."""
+        _rotate3((1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 1.0))
+        _yaw_quat(0.0)
 
     def _initial_uavs(self) -> dict:
         out = {}
@@ -388,9 +531,9 @@ class VizNode(Node):
                 self._trail.append(_vec3(ps.bar_center))
             del self._ref[: max(0, len(self._ref) - self.trail_max)]
             del self._trail[: max(0, len(self._trail) - self.trail_max)]
-        ref = list(self._ref)
+        ref = _Point3List(self._ref)
         if st is not None:
-            ref.append(list(st.reference))
+            ref.append(_vec3(st.reference))  # what the line strip makes of it
         scene = scene_update(to, uavs, cables, bar_ends, robots, obstacles, ref, status=status, trail=self._trail,
                              obstacle_size=self.obstacle_size)
         return {"viz/scene": scene, "viz/tf": frame_transforms(to, uavs, bar_ends, robots)}

@@ -37,6 +37,12 @@ class Adaptation(Protocol):
         ``attach_point``, ``attach_velocity``). Returns ``(actuators, attitude_target)``:
         actuator dict with fields of :class:`barlift.bus.messages.UavActuators`, and
         ``{"quaternion": [w, x, y, z], "yaw_rate": rad/s, "thrust": N along body +z}``.
+
+        Optional fast path (the ``autopilot`` node uses it when present): ``vector_fields``, a
+        tuple of scalar actuator field names, and ``update_vector(dt, cmd, velocity,
+        quaternion, angular_velocity, acceleration=None, f_ext=None, wind=None) -> list`` — the
+        same step with the state's fields as arguments, returning those actuator values, then the
+        target quaternion (4), yaw rate and thrust in one flat list.
         """
         ...
 

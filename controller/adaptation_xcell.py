@@ -46,6 +46,7 @@ inputs when it was compiled), with the frame maps of :mod:`barlift.sims.frames` 
 from __future__ import annotations
 
 import math
+from math import isfinite
 from typing import Annotated, Literal
 
 import msgspec
@@ -142,11 +143,7 @@ class XCellCascadeParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=Tru
     )
 
 
-_ZERO3 = np.zeros(3)
-
-
-def _vec(x) -> np.ndarray:
-    return np.asarray(x, dtype=np.float64)
+_ZERO3 = (0.0, 0.0, 0.0)
 
 
 _TRIM_KEYS = ("collective", "lon", "lat", "pedal", "roll", "pitch", "throttle", "thrust", "dT_dcol")
@@ -393,6 +390,15 @@ def _cascade(P, tbl, S, dt, cmd, vel, quat, omega, acc, has_acc, fext, has_f, wi
     out[10] = thrust0 + dtdc * (col - col0)
 
 
+@njit(cache=True)
+def _cascade_packed(P, tbl, S, dt, inp, has_acc, has_f, has_wind, out):
+    """:func:`_cascade` with its vector inputs packed in inp (23,) = cmd (4), velocity (3),
+    quaternion (4), angular velocity (3), acceleration (3), f_ext (3), wind (3) (frames and
+    units as in :func:`_cascade`): one argument instead of seven for the Python caller."""
+    _cascade(P, tbl, S, dt, inp[0:4], inp[4:7], inp[7:11], inp[11:14], inp[14:17], has_acc, inp[17:20], has_f,
+             inp[20:23], has_wind, out)
+
+
 class XCellAdaptation:
     """Frame change + PID cascade for the X-Cell (xcell.md §8).
 
@@ -420,6 +426,7 @@ class XCellAdaptation:
                 "mass": self.mass, "g": self.g}
         self._P = np.array([opts[k] if k in opts else float(getattr(c, k)) for k in _P_FIELDS])
         self._out = np.empty(11)
+        self._in = np.zeros(23)  # update() inputs, packed (see _cascade_packed)
         self.reset()
 
     def reset(self) -> None:
@@ -445,17 +452,39 @@ class XCellAdaptation:
         one); attitude_target ``quaternion`` [w, x, y, z] body FLU → world ENU (roll/pitch targets
         and the heading reference), ``yaw_rate`` (rad/s, ENU z), ``thrust`` (N along body +z,
         estimated from the collective)."""
-        if not dt > 0.0:
-            raise ValueError(f"dt: expected > 0 s, got {dt!r}")
-        cmd = np.asarray(cmd, dtype=float)
-        if cmd.shape != (4,) or not np.all(np.isfinite(cmd)):
-            raise ValueError(f"cmd: expected 4 finite numbers [vx, vy, vz, yaw_rate], got {cmd!r}")
-        acc = state.get("acceleration")
-        o = self._out
-        _cascade(self._P, self._tbl, self.S, float(dt), cmd, _vec(state["velocity"]), _vec(state["quaternion"]),
-                 _vec(state["angular_velocity"]), _ZERO3 if acc is None else _vec(acc), acc is not None,
-                 _ZERO3 if f_ext is None else _vec(f_ext), f_ext is not None,
-                 _ZERO3 if wind is None else _vec(wind), wind is not None, o)
-        col, lon, lat, ped, thr, qw, qx, qy, qz, yr, thrust = o.tolist()
+        col, lon, lat, ped, thr, qw, qx, qy, qz, yr, thrust = self.update_vector(
+            dt, cmd, state["velocity"], state["quaternion"], state["angular_velocity"], state.get("acceleration"),
+            f_ext, wind)
         actuators = {"collective": col, "lon": lon, "lat": lat, "pedal": ped, "throttle": thr}
         return actuators, {"quaternion": [qw, qx, qy, qz], "yaw_rate": yr, "thrust": thrust}
+
+    #: actuator fields of :meth:`update_vector`'s output, in order (then the attitude target)
+    vector_fields = ("collective", "lon", "lat", "pedal", "throttle")
+
+    def update_vector(self, dt: float, cmd, velocity, quaternion, angular_velocity, acceleration=None,
+                      f_ext=None, wind=None) -> list[float]:
+        """:meth:`update` with the state's fields as arguments (``acceleration`` world ENU m/s²,
+        optional) and a flat result (11,): ``collective, lon, lat, pedal, throttle``
+        (:attr:`vector_fields`), the target quaternion (4), yaw rate, thrust — the same numbers as
+        :meth:`update`'s dicts."""
+        if not dt > 0.0:
+            raise ValueError(f"dt: expected > 0 s, got {dt!r}")
+        b = self._in
+        try:
+            c0, c1, c2, c3 = cmd
+            ok = isfinite(c0) and isfinite(c1) and isfinite(c2) and isfinite(c3)
+        except (TypeError, ValueError):
+            ok = False
+        if not ok:
+            raise ValueError(f"cmd: expected 4 finite numbers [vx, vy, vz, yaw_rate], got {cmd!r}")
+        b[0], b[1], b[2], b[3] = c0, c1, c2, c3
+        b[4], b[5], b[6] = velocity
+        b[7], b[8], b[9], b[10] = quaternion
+        b[11], b[12], b[13] = angular_velocity
+        b[14], b[15], b[16] = _ZERO3 if acceleration is None else acceleration
+        b[17], b[18], b[19] = _ZERO3 if f_ext is None else f_ext
+        b[20], b[21], b[22] = _ZERO3 if wind is None else wind
+        o = self._out
+        _cascade_packed(self._P, self._tbl, self.S, float(dt), b, acceleration is not None, f_ext is not None,
+                        wind is not None, o)
+        return o.tolist()

@@ -22,8 +22,6 @@ from __future__ import annotations
 
 import copy
 
-import numpy as np
-
 from barlift.bus.messages import UavActuators, UavAttitudeTarget, UavCmdVel, UavState
 from barlift.bus.node import Node
 from barlift.controller.adaptation import make_adaptation
@@ -31,17 +29,27 @@ from barlift.sims.uav_node import node_index
 from barlift.sims.vehicles import make_vehicle
 
 _ACT_FIELDS = frozenset(f for f in UavActuators.__struct_fields__ if f not in ("t", "k"))
+_ZERO3 = (0.0, 0.0, 0.0)
 _STATE_FIELDS = ("position", "velocity", "quaternion", "angular_velocity", "yaw", "acceleration", "rotor_speed",
                  "attach_point", "attach_velocity")
 
 
 def state_dict(msg: UavState) -> dict:
-    """Vehicle state dict (the adaptation-stage input) from a ``uav/i/state`` message; optional
-    fields the producer left out stay None, except ``acceleration`` (zeros)."""
-    d = {f: getattr(msg, f) for f in _STATE_FIELDS}
-    if d["acceleration"] is None:
-        d["acceleration"] = [0.0, 0.0, 0.0]
-    return d
+    """Vehicle state dict (the adaptation-stage input) from a ``uav/i/state`` message (keys
+    :data:`_STATE_FIELDS`); optional fields the producer left out stay None, except
+    ``acceleration`` (zeros)."""
+    acc = msg.acceleration
+    return {
+        "position": msg.position,
+        "velocity": msg.velocity,
+        "quaternion": msg.quaternion,
+        "angular_velocity": msg.angular_velocity,
+        "yaw": msg.yaw,
+        "acceleration": [0.0, 0.0, 0.0] if acc is None else acc,
+        "rotor_speed": msg.rotor_speed,
+        "attach_point": msg.attach_point,
+        "attach_velocity": msg.attach_velocity,
+    }
 
 
 class AutopilotNode(Node):
@@ -74,23 +82,34 @@ class AutopilotNode(Node):
         self.inputs = {self.cmd_topic: UavCmdVel, self.state_topic: UavState}
         self.outputs = {self.act_topic: UavActuators, self.target_topic: UavAttitudeTarget}
         self.adaptation = None
-        self._last: tuple[dict, dict] | None = None
-        self._zero = np.zeros(4)
+        #: the last outputs (actuator fields, target quaternion, yaw rate, thrust), re-sent with a
+        #: new stamp while no state arrives
+        self._last: tuple | None = None
+        self._vector = None  # the stage's update_vector (flat fast path), if it has one
+        self._zero = (0.0, 0.0, 0.0, 0.0)
 
-    def _messages(self, act: dict, tgt: dict) -> dict:
-        bad = set(act) - _ACT_FIELDS
-        if bad:
+    @staticmethod
+    def _fields(act: dict, tgt: dict) -> tuple:
+        """Message fields of the stage's ``update`` result (validated, as floats)."""
+        if not act.keys() <= _ACT_FIELDS:
+            bad = set(act) - _ACT_FIELDS
             raise ValueError(f"adaptation stage returned unknown actuator field(s) {sorted(bad)}; "
                              f"expected some of {sorted(_ACT_FIELDS)}")
         fields = {k: ([float(x) for x in v] if k == "rotor_speeds" else float(v)) for k, v in act.items()}
+        q0, q1, q2, q3 = tgt["quaternion"]
+        return fields, [float(q0), float(q1), float(q2), float(q3)], float(tgt["yaw_rate"]), float(tgt["thrust"])
+
+    def _fields_vector(self, o: list) -> tuple:
+        """Message fields of the stage's ``update_vector`` result (floats already)."""
+        n = self._nvec
+        return dict(zip(self._vec_fields, o)), o[n:n + 4], o[n + 4], o[n + 5]
+
+    def _messages(self, f: tuple) -> dict:
+        fields, q, yaw_rate, thrust = f
+        t, k = self.t_out, self.k_out
         return {
-            self.act_topic: self.msg(UavActuators, **fields),
-            self.target_topic: self.msg(
-                UavAttitudeTarget,
-                quaternion=[float(x) for x in tgt["quaternion"]],
-                yaw_rate=float(tgt["yaw_rate"]),
-                thrust=float(tgt["thrust"]),
-            ),
+            self.act_topic: UavActuators(t=t, k=k, **fields),
+            self.target_topic: UavAttitudeTarget(t=t, k=k, quaternion=list(q), yaw_rate=yaw_rate, thrust=thrust),
         }
 
     def _period(self) -> float:
@@ -112,11 +131,19 @@ class AutopilotNode(Node):
             self.adaptation = make_adaptation(self.cfg, env)
         load = initial_load(self.scenario)
         load = None if load is None else load[self.index - 1]
-        self.f_ff = load if self.load_ff else None
+        #: the feed-forward hint as a list (cheaper to hand to the stage at every step)
+        self.f_ff = [float(x) for x in load] if self.load_ff and load is not None else None
         st0 = make_vehicle(self.cfg, env, f_ext=load).state()
         probe = copy.deepcopy(self.adaptation)
-        self._last = probe.update(self._period(), self._zero, st0, f_ext=self.f_ff)
-        return self._messages(*self._last)
+        self._last = self._fields(*probe.update(self._period(), self._zero, st0, f_ext=self.f_ff))
+        self._vector = getattr(self.adaptation, "update_vector", None)
+        if self._vector is not None:
+            self._vec_fields = tuple(self.adaptation.vector_fields)
+            self._nvec = len(self._vec_fields)
+            if not set(self._vec_fields) <= _ACT_FIELDS - {"rotor_speeds"}:
+                raise ValueError(f"adaptation stage vector_fields {self._vec_fields}: expected scalar fields of "
+                                 f"UavActuators ({sorted(_ACT_FIELDS - {'rotor_speeds'})})")
+        return self._messages(self._last)
 
     def step(self, t, dt, inputs):
         if self._last is None:
@@ -124,6 +151,12 @@ class AutopilotNode(Node):
         st = inputs.get(self.state_topic)
         if st is not None:
             c = inputs.get(self.cmd_topic)
-            cmd = self._zero if c is None else np.array([*c.velocity, c.yaw_rate], dtype=float)
-            self._last = self.adaptation.update(dt, cmd, state_dict(st), f_ext=self.f_ff)
-        return self._messages(*self._last)
+            cmd = self._zero if c is None else [*c.velocity, c.yaw_rate]
+            if self._vector is not None:  # the same numbers as update(), without the dicts
+                acc = st.acceleration
+                self._last = self._fields_vector(self._vector(
+                    dt, cmd, st.velocity, st.quaternion, st.angular_velocity, _ZERO3 if acc is None else acc,
+                    self.f_ff))
+            else:
+                self._last = self._fields(*self.adaptation.update(dt, cmd, state_dict(st), f_ext=self.f_ff))
+        return self._messages(self._last)

@@ -30,11 +30,12 @@ class EnvNode(Node):
             self.wind = Wind(env.wind, env.turbulence, seed=self.scenario.run.seed)
             self.obstacles = Obstacles(env.obstacles)
 
-    def _out(self, t: float, wind) -> dict:
-        pos, vel = self.obstacles.state(t)
+    def _out(self, t: float, wind: list[float]) -> dict:
+        pos, vel = self.obstacles.state_lists(t)
+        to, k = self.t_out, self.k_out
         return {
-            "env/wind": self.msg(EnvWind, velocity=[float(q) for q in wind]),
-            "env/obstacles": self.msg(EnvObstacles, positions=pos.tolist(), velocities=vel.tolist()),
+            "env/wind": EnvWind(t=to, k=k, velocity=wind),
+            "env/obstacles": EnvObstacles(t=to, k=k, positions=pos, velocities=vel),
         }
 
     def warmup(self):
@@ -44,8 +45,8 @@ class EnvNode(Node):
     def initial(self):
         self.wind = None
         self._build()
-        return self._out(0.0, self.wind.initial())
+        return self._out(0.0, self.wind.initial().tolist())
 
     def step(self, t, dt, inputs):
         self._build()
-        return self._out(t + dt, self.wind.step(t, dt))
+        return self._out(t + dt, self.wind.step_list(t, dt))

@@ -115,8 +115,13 @@ def point_velocity_to_unicycle(v, heading: float, a: float) -> tuple[float, floa
 
 def unicycle_to_point_velocity(u: float, w: float, heading: float, a: float) -> np.ndarray:
     """Control-point velocity (2,) m/s, world x-y, of a unicycle with (u m/s, ω rad/s), heading rad."""
+    return np.array(_point_velocity(u, w, heading, a))
+
+
+def _point_velocity(u: float, w: float, heading: float, a: float) -> tuple[float, float]:
+    """:func:`unicycle_to_point_velocity` as a tuple of floats."""
     c, s = math.cos(heading), math.sin(heading)
-    return np.array([u * c - a * w * s, u * s + a * w * c])
+    return u * c - a * w * s, u * s + a * w * c
 
 
 def ramp(v: float, target: float, acc: float, dec: float, dt: float) -> tuple[float, float]:
@@ -183,10 +188,17 @@ class GroundRobot:
         """Control-point velocity (2,) m/s, world x-y."""
         return unicycle_to_point_velocity(self.u, self.w, self.psi, self.a)
 
+    def point_velocity_list(self) -> list[float]:
+        """:meth:`point_velocity` as a list of floats (message field)."""
+        return list(_point_velocity(self.u, self.w, self.psi, self.a))
+
     def body(self) -> tuple[np.ndarray, float]:
         """Centre (2,) m of the body rectangle and heading, for overlap checks."""
+        return np.array(self._body_center()), self.psi
+
+    def _body_center(self) -> tuple[float, float]:
         off = self.p.body_offset - self.a
-        return np.array([self.x + off * math.cos(self.psi), self.y + off * math.sin(self.psi)]), self.psi
+        return self.x + off * math.cos(self.psi), self.y + off * math.sin(self.psi)
 
     def _move(self, dt: float, u_mean: float, w_mean: float) -> None:
         # exact arc of the axle centre for constant (u_mean, w_mean) over dt, plus the change of
@@ -325,6 +337,5 @@ def rectangles_overlap(c1, h1: float, c2, h2: float, length: float, width: float
 
 def robots_overlap(r1: GroundRobot, r2: GroundRobot) -> bool:
     """True when the bodies of two robots overlap (``body_size``, ``body_offset`` of r1)."""
-    (c1, h1), (c2, h2) = r1.body(), r2.body()
     L, W = r1.p.body_size
-    return rectangles_overlap(c1, h1, c2, h2, L, W)
+    return rectangles_overlap(r1._body_center(), r1.psi, r2._body_center(), r2.psi, L, W)

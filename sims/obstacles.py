@@ -124,6 +124,10 @@ class Obstacles:
 
         self._circ = [int(k) for k in np.nonzero(self._kind == 1)[0]]
         self._lin = [int(k) for k in np.nonzero(self._kind == 2)[0]]
+        # the same numbers as Python floats, for :meth:`state_lists`
+        self._p0l, self._vl = self._p0.tolist(), self._v.tolist()
+        self._circl = [(k, self._ph[k].item(), self._w[k].item(), self._r[k].item()) for k in self._circ]
+        self._linl = [(k, self._t0[k].item()) for k in self._lin]
 
     def __len__(self) -> int:
         return len(self.params)
@@ -134,19 +138,27 @@ class Obstacles:
         Input: t — sim time, s.
         Returns: (positions (N, 3) m, velocities (N, 3) m/s), world ENU; N may be 0.
         """
-        pos = self._p0.copy()
-        vel = np.zeros_like(pos)
-        for k in self._circ:  # per obstacle: N is a handful
-            phi = self._ph[k] + self._w[k] * t
-            r, w = self._r[k], self._w[k]
+        pos, vel = self.state_lists(t)
+        n = len(pos)
+        return np.array(pos, dtype=float).reshape(n, 3), np.array(vel, dtype=float).reshape(n, 3)
+
+    def state_lists(self, t: float) -> tuple[list[list[float]], list[list[float]]]:
+        """:meth:`state` as lists ``[[x, y, z], ...]`` of floats (the ``env/obstacles`` fields)."""
+        pos = [p.copy() for p in self._p0l]
+        vel = [[0.0, 0.0, 0.0] for _ in pos]
+        for k, ph, w, r in self._circl:  # per obstacle: N is a handful
+            phi = ph + w * t
             c, s = math.cos(phi), math.sin(phi)
-            pos[k, 0] += r * c
-            pos[k, 1] += r * s
-            vel[k, 0] = -r * w * s
-            vel[k, 1] = r * w * c
-        for k in self._lin:
-            pos[k] += self._v[k] * (t - self._t0[k])
-            vel[k] = self._v[k]
+            p = pos[k]
+            p[0] += r * c
+            p[1] += r * s
+            vel[k] = [-r * w * s, r * w * c, 0.0]
+        for k, t0 in self._linl:
+            v = self._vl[k]
+            dt = t - t0
+            p = pos[k]
+            pos[k] = [p[0] + v[0] * dt, p[1] + v[1] * dt, p[2] + v[2] * dt]
+            vel[k] = list(v)
         return pos, vel
 
 

@@ -18,13 +18,16 @@ Output: ``uav/{i}/state`` (:class:`UavState`, every optional field filled, ``mod
 
 from __future__ import annotations
 
+from operator import attrgetter
+
 import numpy as np
 
 from barlift.bus.messages import EnvWind, PayloadAttach, UavActuators, UavCmdVel, UavState
 from barlift.bus.node import Node
-from barlift.sims.vehicles import make_vehicle
+from barlift.sims.vehicles import STATE_VECTOR, make_vehicle
 
 _ACT_FIELDS = tuple(f for f in UavActuators.__struct_fields__ if f not in ("t", "k"))
+_act_values = attrgetter(*_ACT_FIELDS)
 
 
 def node_index(name: str, scenario, params: dict, allowed: set[str]) -> int:
@@ -52,23 +55,39 @@ def trim_actuators(model) -> dict:
 
 
 def state_message(node: Node, st: dict, model: str) -> UavState:
-    """UavState from a vehicle state dict (see :func:`barlift.sims.vehicles.make_vehicle`)."""
+    """UavState from a vehicle state dict (see :func:`barlift.sims.vehicles.make_vehicle`); the
+    vector fields of the dict (lists of floats, fresh at each ``state()``) go into the message
+    as they are, other sequences are copied into lists."""
     rs = st.get("rotor_speed", 0.0)
-    if not np.isscalar(rs):
+    if not isinstance(rs, float) and not np.isscalar(rs):
         rs = float(np.mean(rs))
-    return node.msg(
-        UavState,
-        position=list(st["position"]),
-        velocity=list(st["velocity"]),
-        quaternion=list(st["quaternion"]),
-        angular_velocity=list(st["angular_velocity"]),
-        yaw=float(st["yaw"]),
-        acceleration=list(st["acceleration"]),
-        rotor_speed=float(rs),
-        attach_point=list(st["attach_point"]),
-        attach_velocity=list(st["attach_velocity"]),
-        model=model,
-    )
+    return _message(node, _list(st["position"]), _list(st["velocity"]), _list(st["quaternion"]),
+                    _list(st["angular_velocity"]), float(st["yaw"]), _list(st["acceleration"]), float(rs),
+                    _list(st["attach_point"]), _list(st["attach_velocity"]), model)
+
+
+def _list(v) -> list:
+    return v if type(v) is list else list(v)
+
+
+def _message(node: Node, position, velocity, quaternion, angular_velocity, yaw, acceleration, rotor_speed,
+             attach_point, attach_velocity, model) -> UavState:
+    return UavState(t=node.t_out, k=node.k_out, position=position, velocity=velocity, quaternion=quaternion,
+                    angular_velocity=angular_velocity, yaw=yaw, acceleration=acceleration,
+                    rotor_speed=rotor_speed, attach_point=attach_point, attach_velocity=attach_velocity,
+                    model=model)
+
+
+_SV = STATE_VECTOR
+_POS, _VEL, _QUAT, _OMEGA, _YAW, _ACC, _RS, _AP, _AV = (
+    _SV["position"], _SV["velocity"], _SV["quaternion"], _SV["angular_velocity"], _SV["yaw"], _SV["acceleration"],
+    _SV["rotor_speed"], _SV["attach_point"], _SV["attach_velocity"])
+
+
+def vector_message(node: Node, s: list, model: str) -> UavState:
+    """UavState from a flat state list (:data:`barlift.sims.vehicles.STATE_VECTOR`, the
+    ``step_state()`` fast path): the same message as :func:`state_message` of that state."""
+    return _message(node, s[_POS], s[_VEL], s[_QUAT], s[_OMEGA], s[_YAW], s[_ACC], s[_RS], s[_AP], s[_AV], model)
 
 
 class UavNode(Node):
@@ -100,6 +119,7 @@ class UavNode(Node):
         self.inputs["env/wind"] = EnvWind
         self.outputs = {self.state_topic: UavState}
         self.model = None
+        self._step_state = None
         self._trim: dict = {}
         self._zero3 = np.zeros(3)
 
@@ -121,6 +141,8 @@ class UavNode(Node):
     def initial(self):
         self.model = self._build()
         self._trim = trim_actuators(self.model)
+        #: one call per step when the model has it (flat state list, no dict)
+        self._step_state = getattr(self.model, "step_state", None)
         return {self.state_topic: state_message(self, self.model.state(), self.model_name)}
 
     def step(self, t, dt, inputs):
@@ -132,10 +154,13 @@ class UavNode(Node):
         elif self.kinematic:
             act = {"velocity": cmd.velocity, "yaw_rate": cmd.yaw_rate}
         else:
-            act = {f: getattr(cmd, f) for f in _ACT_FIELDS}
+            act = dict(zip(_ACT_FIELDS, _act_values(cmd)))
         att = inputs.get(self.attach_topic)
         wind = inputs.get("env/wind")
-        f_ext = self._zero3 if att is None else np.asarray(att.force, dtype=float)
-        w = self._zero3 if wind is None else np.asarray(wind.velocity, dtype=float)
+        # the message lists go to the model as they are (the models take array-likes)
+        f_ext = self._zero3 if att is None else att.force
+        w = self._zero3 if wind is None else wind.velocity
+        if self._step_state is not None:
+            return {self.state_topic: vector_message(self, self._step_state(dt, act, f_ext, w), self.model_name)}
         self.model.step(dt, act, f_ext, w)
         return {self.state_topic: state_message(self, self.model.state(), self.model_name)}

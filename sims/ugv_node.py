@@ -27,6 +27,8 @@ class UgvsNode(Node):
         self.n = len(self.cfg.initial_poses)
         self.inputs = {f"ugv/{j}/cmd_vel": UgvCmdVel for j in range(1, self.n + 1)}
         self.outputs = {f"ugv/{j}/state": UgvState for j in range(1, self.n + 1)}
+        self._cmd_topics = list(self.inputs)
+        self._state_topics = list(self.outputs)
         self.robots: list[GroundRobot] = []
         self._pairs_over: dict[tuple[int, int], bool] = {}
         self._bad_cmd: set[int] = set()
@@ -50,18 +52,20 @@ class UgvsNode(Node):
 
     def _states(self, flags: list[bool]) -> dict:
         out = {}
-        for j, r in enumerate(self.robots, start=1):
-            x, y, psi = r.pose()
+        t, k = self.t_out, self.k_out
+        h = float(self.cfg.platform_height)
+        for topic, r, over in zip(self._state_topics, self.robots, flags):
             u, w = r.velocities()
-            out[f"ugv/{j}/state"] = self.msg(
-                UgvState,
-                position=[float(x), float(y)],
-                heading=float(psi),
+            out[topic] = UgvState(
+                t=t,
+                k=k,
+                position=[float(r.x), float(r.y)],
+                heading=float(r.psi),
                 speed=float(u),
                 yaw_rate=float(w),
-                platform_height=float(self.cfg.platform_height),
-                velocity=[float(q) for q in r.point_velocity()],
-                overlap=flags[j - 1],
+                platform_height=h,
+                velocity=r.point_velocity_list(),
+                overlap=over,
             )
         return out
 
@@ -74,13 +78,13 @@ class UgvsNode(Node):
 
     def step(self, t, dt, inputs):
         self._build()
-        for j, r in enumerate(self.robots, start=1):
-            cmd = inputs.get(f"ugv/{j}/cmd_vel")
+        for j, (topic, r) in enumerate(zip(self._cmd_topics, self.robots), start=1):
+            cmd = inputs.get(topic)
             if cmd is None:
                 u_ref = w_ref = 0.0
             else:
                 v = cmd.velocity
-                if not all(math.isfinite(q) for q in v):
+                if not all(map(math.isfinite, v)):
                     if j not in self._bad_cmd:
                         self.event("ugv_bad_command", f"ugv {j}: non-finite cmd_vel {v}; stopping")
                         self._bad_cmd.add(j)

@@ -6,6 +6,10 @@ Every vehicle model has the same interface::
     model.step(dt, actuators: dict, f_ext (3,) world N at the attachment point, wind (3,) m/s)
     model.state() -> dict  # position, velocity, quaternion, angular_velocity, yaw,
                            # acceleration, rotor_speed, attach_point, attach_velocity
+    model.step_state(dt, actuators, f_ext, wind) -> list  # optional: step, then the state
+                           # as one flat list of floats laid out as STATE_VECTOR
+
+(``f_ext`` and ``wind`` array-likes; the vector entries of ``state()`` lists of floats.)
 
 - ``"xcell"``: :class:`barlift.sims.xcell.XCell` with ``[uav.N.xcell]``;
 - ``"quad"``: :class:`barlift.sims.quad.Quad` with ``[uav.N.quad]``;
@@ -16,6 +20,21 @@ Every vehicle model has the same interface::
 from __future__ import annotations
 
 from typing import Any
+
+#: layout of the flat state list of the optional ``model.step_state()`` (the ``uav`` node's fast
+#: path, one call per step): key of ``state()`` -> index or slice, units and frames as there
+STATE_VECTOR: dict[str, int | slice] = {
+    "position": slice(0, 3),
+    "velocity": slice(3, 6),
+    "quaternion": slice(6, 10),
+    "angular_velocity": slice(10, 13),
+    "yaw": 13,
+    "acceleration": slice(14, 17),
+    "rotor_speed": 17,
+    "attach_point": slice(18, 21),
+    "attach_velocity": slice(21, 24),
+}
+STATE_VECTOR_SIZE = 24
 
 
 def make_vehicle(uav_section: Any, env_section: Any, f_ext=None):

@@ -279,12 +279,20 @@ class Wind:
 
     def steady(self, t: float) -> np.ndarray:
         """Deterministic part at time t (s): segments + gusts, (3,) world ENU, m/s."""
-        w = np.zeros(3)
+        return np.array(self._steady(t))
+
+    def _steady(self, t: float) -> list[float]:
+        """:meth:`steady` as a list of floats (summed in the same order, element by element)."""
+        w0 = w1 = w2 = 0.0
         for s in self.params.segments:
-            w += np.asarray(s.velocity) * _segment_factor(s, t)
+            f = _segment_factor(s, t)
+            v = s.velocity
+            w0, w1, w2 = w0 + v[0] * f, w1 + v[1] * f, w2 + v[2] * f
         for g in self.params.gusts:
-            w += np.asarray(g.amplitude) * _gust_factor(g, t)
-        return w
+            f = _gust_factor(g, t)
+            v = g.amplitude
+            w0, w1, w2 = w0 + v[0] * f, w1 + v[1] * f, w2 + v[2] * f
+        return [float(w0), float(w1), float(w2)]
 
     def _turb_on(self, t: float) -> bool:
         tp = self._tp
@@ -302,12 +310,16 @@ class Wind:
 
         The turbulence filters run at every step (on or off) so the gating window does not
         change the noise sequence."""
+        return np.array(self.step_list(t, dt))
+
+    def step_list(self, t: float, dt: float) -> list[float]:
+        """:meth:`step` with the wind returned as a list of floats (the ``env/wind`` field)."""
         t1 = t + dt
-        w = self.steady(t1)
+        w = self._steady(t1)
         if self.turbulence is not None:
-            turb = self.turbulence.step(dt)
+            turb = self.turbulence.step(dt).tolist()
             if self._turb_on(t1):
-                w += turb
+                w = [w[0] + turb[0], w[1] + turb[1], w[2] + turb[2]]
         return w
 
 

@@ -49,6 +49,7 @@ from numba import njit
 from scipy.optimize import fsolve
 
 from barlift.sims import frames
+from barlift.sims.vehicles import STATE_VECTOR, STATE_VECTOR_SIZE
 
 # ----------------------------------------------------------------------------------------
 # parameters
@@ -493,6 +494,19 @@ def _advance(x, ctrl, fext, wind, P, lam, aux, dt, n, out):
 
 
 @njit(cache=True)
+def _step_enu(x, ctrl, fw, P, lam, aux, dt, n, out, s):
+    """:meth:`XCell.step` in one call: the ENU inputs fw (6,) = f_ext (3, world ENU N), wind (3,
+    world ENU m/s) turned to NED (``barlift.sims.frames.nb_world_vec``), then :func:`_advance`
+    (the state x (17,) updated in place, out (12,) as there), then :func:`_enu_state` into s (24,)."""
+    fe = np.empty(3)
+    wn = np.empty(3)
+    fe[0], fe[1], fe[2] = frames.nb_world_vec(fw[0], fw[1], fw[2])
+    wn[0], wn[1], wn[2] = frames.nb_world_vec(fw[3], fw[4], fw[5])
+    x[:] = _advance(x, ctrl, fe, wn, P, lam, aux, dt, n, out)
+    _enu_state(x, out, s)
+
+
+@njit(cache=True)
 def _enu_state(x, out, s):
     """Output path of :meth:`XCell.state` in one call: s (24,) <- position (3, ENU m), velocity
     (3, ENU m/s), quaternion (4, FLU→ENU), angular_velocity (3, FLU rad/s), yaw (ENU rad),
@@ -762,10 +776,12 @@ class XCell:
         self.lam = tp["lam"].copy()
         self.aux = np.zeros(_NAUX)
         self.out = np.zeros(12)
-        self._enu = np.zeros(24)  # state() output buffer (see _enu_state)
+        self._enu = np.zeros(STATE_VECTOR_SIZE)  # state() output buffer (see _enu_state)
         self.ctrl = np.array([tp["collective"], tp["lon"], tp["lat"], tp["pedal"], tp["throttle"]])
         self._fe = fe
         self._wn = wn
+        self._fw = np.zeros(6)  # step() input buffer: f_ext, wind (ENU; see _step_enu)
+        self._n_dt, self._n = None, 1
         self.t = 0.0
         # fill acceleration/attachment outputs for the initial state
         self.x = _advance(self.x, self.ctrl, fe, wn, self.P, self.lam, self.aux, 0.0, 1, self.out)
@@ -778,7 +794,7 @@ class XCell:
         ``pedal`` (tail pitch above ``delta_r_trim``, rad, + = nose right), optional ``throttle``
         (0..1; used only when ``params.governor`` is false, otherwise the governor sets it).
         ``f_ext`` (3,) world ENU force (N) acting at the attachment point; ``wind`` (3,) ENU air-mass
-        velocity (m/s)."""
+        velocity (m/s); arrays or sequences of numbers."""
         if not dt > 0.0:
             raise ValueError(f"dt: expected > 0 s, got {dt!r}")
         c = self.ctrl
@@ -792,11 +808,19 @@ class XCell:
         c[4] = actuators.get("throttle", c[4]) if not self.params.governor else 0.0
         if len(f_ext) != 3 or len(wind) != 3:
             raise ValueError(f"f_ext, wind: expected 3-vectors (world ENU), got {f_ext!r}, {wind!r}")
-        fe = frames.world_vec(f_ext)
-        wn = frames.world_vec(wind)
-        n = max(1, int(math.ceil(dt / self.params.step - 1e-9)))
-        self.x = _advance(self.x, c, fe, wn, self.P, self.lam, self.aux, float(dt), n, self.out)
+        fw = self._fw
+        fw[0], fw[1], fw[2] = f_ext
+        fw[3], fw[4], fw[5] = wind
+        if dt != self._n_dt:  # inner steps for this dt (cached: dt is the node period)
+            self._n_dt, self._n = dt, max(1, int(math.ceil(dt / self.params.step - 1e-9)))
+        _step_enu(self.x, c, fw, self.P, self.lam, self.aux, float(dt), self._n, self.out, self._enu)
         self.t += dt
+
+    def step_state(self, dt: float, actuators: dict, f_ext, wind) -> list[float]:
+        """:meth:`step`, then the new :meth:`state` as one flat list of floats laid out as
+        :data:`barlift.sims.vehicles.STATE_VECTOR` (the same numbers, without the dict)."""
+        self.step(dt, actuators, f_ext, wind)
+        return self._enu.tolist()
 
     def state(self) -> dict:
         """ENU/FLU state: ``position`` (3, m), ``velocity`` (3, m/s), ``quaternion`` [w, x, y, z]
@@ -805,17 +829,7 @@ class XCell:
         (3, world ENU m), ``attach_velocity`` (3, world ENU m/s). Lists of floats."""
         _enu_state(self.x, self.out, self._enu)
         s = self._enu.tolist()
-        return {
-            "position": s[0:3],
-            "velocity": s[3:6],
-            "quaternion": s[6:10],
-            "angular_velocity": s[10:13],
-            "yaw": s[13],
-            "acceleration": s[14:17],
-            "rotor_speed": s[17],
-            "attach_point": s[18:21],
-            "attach_velocity": s[21:24],
-        }
+        return {k: s[i] for k, i in STATE_VECTOR.items()}
 
     def internals(self) -> dict:
         """Diagnostics (NED/FRD): flapping a1, b1 (rad), Euler roll/pitch/yaw (rad), governor

@@ -208,3 +208,16 @@ def test_robot_overlap_uses_the_body_offset():
     assert pair(-(2 * back - 0.005), math.pi) and not pair(-(2 * back + 0.005), math.pi)  # tail to tail
     defaults = [make_robot(p, q) for q in p.initial_poses]
     assert not robots_overlap(*defaults)
+
+
+def test_list_paths_equal_the_array_paths():
+    """The ugvs node's float paths (``point_velocity_list``, the body centre of the overlap
+    test) give the numbers of ``point_velocity`` and ``body``."""
+    rng = np.random.default_rng(4)
+    p = UgvParams()
+    for _ in range(200):
+        r = make_robot(p, [rng.uniform(-10, 10), rng.uniform(-10, 10), rng.uniform(-4, 4)])
+        r.u, r.w = rng.uniform(-1, 1), rng.uniform(-2, 2)
+        assert np.asarray(r.point_velocity_list()).tobytes() == r.point_velocity().tobytes()
+        c, h = r.body()
+        assert np.asarray(r._body_center()).tobytes() == c.tobytes() and h == r.psi

@@ -69,3 +69,18 @@ def test_scenario_lists_obstacles_without_code_and_refuses_bad_entries():
     with pytest.raises(msgspec.ValidationError, match="direction"):
         msgspec.convert({"kind": "circle", "center": [0, 0, 0], "radius": 1, "period": 1, "direction": 2},
                         ObstacleParams)
+
+
+def test_state_lists_are_the_state_arrays():
+    """The env node's list path gives the numbers of ``state`` (static, circle, linear; none)."""
+    obs = Obstacles(paper_obstacles() + [
+        ObstacleParams(kind="linear", start=[1.0, -2.0, 3.0], velocity=[0.5, 0.25, -0.125], t0=2.0),
+        ObstacleParams(kind="circle", center=[0.0, 1.0, 2.0], radius=0.7, period=3.0, phase=0.4, direction=-1),
+    ])
+    for t in np.linspace(0.0, 30.0, 301):
+        pos, vel = obs.state(t)
+        lp, lv = obs.state_lists(t)
+        assert pos.shape == vel.shape == (4, 3)
+        assert np.asarray(lp).tobytes() == pos.tobytes() and np.asarray(lv).tobytes() == vel.tobytes()
+    pos, vel = Obstacles([]).state(1.0)
+    assert pos.shape == vel.shape == (0, 3) and Obstacles([]).state_lists(1.0) == ([], [])

@@ -323,3 +323,45 @@ def test_vehicle_steps_scenario_values():
     sp = sc.controller.scripted
     assert sp.schedule(1)[0].velocity == [0.0, 2.0, 0.0] and sp.schedule(1)[0].t == 5.0
     assert sp.schedule(2)[0].velocity == [0.0, 0.0, 1.0] and sp.schedule(2)[0].t == 5.0
+
+
+@pytest.mark.skipif(not _xcell_available(), reason="X-Cell not built yet")
+def test_fast_paths_give_the_generic_messages(monkeypatch):
+    """The uav node's ``step_state`` path and the autopilot's ``update_vector`` path (one call,
+    no dicts) publish the same messages, byte for byte, as the generic ``step``/``state`` and
+    ``update`` paths (steps, a wind, a load)."""
+    from barlift.controller.adaptation_xcell import XCellAdaptation
+    from barlift.sims.xcell import XCell
+
+    topics = ("uav/1/state", "uav/2/state", "uav/1/actuators", "uav/2/attitude_target")
+
+    def run():
+        sc = load_steps()
+        extra = [ConstantSource("env", sc, {"force": [1.0, -2.0, -25.0], "wind": [2.0, 0.5, 0.0]})]
+        return run_lockstep(build_nodes(sc, extra), 6.0, record=topics)
+
+    fast = run()
+    monkeypatch.delattr(XCell, "step_state")
+    monkeypatch.delattr(XCellAdaptation, "update_vector")
+    monkeypatch.setattr(XCellAdaptation, "update", _former_update)
+    generic = run()
+    for tp in topics:
+        assert len(fast[tp]) == len(generic[tp]) > 1000
+        assert [msgspec.json.encode(m) for m in fast[tp]] == [msgspec.json.encode(m) for m in generic[tp]], tp
+
+
+def _former_update(self, dt, cmd, state, *, f_ext=None, wind=None):
+    """XCellAdaptation.update through the seven-array kernel call (without update_vector)."""
+    from barlift.controller.adaptation_xcell import _cascade
+
+    z = np.zeros(3)
+    acc = state.get("acceleration")
+    o = self._out
+    _cascade(self._P, self._tbl, self.S, float(dt), np.asarray(cmd, dtype=float), np.asarray(state["velocity"], float),
+             np.asarray(state["quaternion"], float), np.asarray(state["angular_velocity"], float),
+             z if acc is None else np.asarray(acc, float), acc is not None,
+             z if f_ext is None else np.asarray(f_ext, float), f_ext is not None,
+             z if wind is None else np.asarray(wind, float), wind is not None, o)
+    col, lon, lat, ped, thr, qw, qx, qy, qz, yr, thrust = o.tolist()
+    return ({"collective": col, "lon": lon, "lat": lat, "pedal": ped, "throttle": thr},
+            {"quaternion": [qw, qx, qy, qz], "yaw_rate": yr, "thrust": thrust})

@@ -219,3 +219,42 @@ def test_viz_node_trail_is_bounded():
     ents = _valid_scene(out["viz/scene"])
     assert len(ents["trail"]["lines"][0]["points"]) == 5
     assert len(ents["reference"]["lines"][0]["points"]) == 6
+
+
+def test_fast_paths_equal_their_definitions():
+    """The builders' float paths give the numbers of the numpy definitions: the rotor offset
+    (``quat_to_matrix(q) @ v``, through the ``nb_*`` frame functions: bit for bit on x86-64
+    OpenBLAS, to rounding elsewhere), the yaw/bar quaternions (``euler_to_quat``, bit for bit),
+    the point conversions (numeric polylines rounded as ``np.round``, points given as dicts
+    kept, others as ``_vec3``) and the None filter (no ``==``: points may be arrays)."""
+    rng = np.random.default_rng(5)
+    eps = np.finfo(float).eps
+    for _ in range(2000):
+        q = rng.normal(size=4) * rng.uniform(0.1, 3.0)
+        v = rng.normal(size=3) * rng.uniform(0.01, 5.0)
+        ref = quat_to_matrix(viz._unit_q(q)) @ v
+        np.testing.assert_allclose(viz._rotate(q, v), ref, rtol=0, atol=8 * eps * np.abs(v).sum())
+        e = rng.uniform(-3.0, 3.0, size=3)
+        assert viz._euler_quat(*e) == euler_to_quat(*e).tolist()
+        assert viz._yaw_quat(e[2]) == euler_to_quat(0.0, 0.0, e[2]).tolist()
+    pts = rng.normal(size=(7, 3)) * 10.0
+    pts[2, 1] = np.nan
+    want = [{"x": x, "y": y, "z": z} for x, y, z in np.round(np.where(np.isfinite(pts), pts, 0.0), 4).tolist()]
+    assert viz._points(pts.tolist()) == want and viz._points(pts) == want
+    kept = [viz._vec3(p) for p in pts]
+    assert viz._points(kept) == kept and all(a is b for a, b in zip(viz._points(kept), kept))
+    assert viz._points(kept[:3] + [pts[4].tolist()]) == kept[:3] + [viz._vec3(pts[4])]
+    assert viz._points([pts[4].tolist()] + kept[:2]) == [viz._vec3(pts[4])] + kept[:2]
+    rows = list(pts)
+    got = viz._present([rows[0], None, rows[1]])
+    assert len(got) == 2 and got[0] is rows[0] and got[1] is rows[1]
+    assert viz._present(None) == [] and viz._present(kept) == kept
+    # named colours follow COLORS, also when it is changed
+    assert viz._color("bar") == dict(zip("rgba", viz.COLORS["bar"]))
+    old = viz.COLORS["bar"]
+    try:
+        viz.COLORS["bar"] = (0.5, 0.25, 0.125, 1.0)
+        assert viz._color("bar") == {"r": 0.5, "g": 0.25, "b": 0.125, "a": 1.0}
+    finally:
+        viz.COLORS["bar"] = old
+    assert viz._color("bar") == dict(zip("rgba", old))

@@ -14,6 +14,8 @@ from barlift.sims.wind import (
     Wind,
     WindParams,
     WindSegment,
+    _gust_factor,
+    _segment_factor,
     discretize,
     dryden_scales,
     dryden_state_space,
@@ -159,3 +161,28 @@ def test_turbulence_gating_window_does_not_change_the_noise():
             assert np.array_equal(v, r)
         elif t1 < 1.0 - 1e-9 or t1 > 2.0 + 1e-9:
             assert np.allclose(v, 0.0)
+
+
+def test_step_list_is_step_and_steady_sums_element_by_element():
+    """The env node's list path (``step_list``) gives the numbers of ``step`` (turbulence on, a
+    ramped segment and both gust shapes), and ``steady`` is the segment/gust sum."""
+    wp = WindParams(
+        segments=[WindSegment(start=1.0, end=3.0, velocity=[5.5, -1.0, 0.25], ramp=0.5),
+                  WindSegment(start=2.0, velocity=[0.0, 2.0, 0.0])],
+        gusts=[GustParams(onset=1.5, duration=1.0, amplitude=[0.0, 3.0, -1.0]),
+               GustParams(onset=0.5, duration=0.4, amplitude=[1.0, 0.0, 0.0], shape="ramp", hold=1.0)],
+    )
+    tp = TurbulenceParams(enabled=True, start=0.7, end=2.6)
+    a, b = Wind(wp, tp, seed=3), Wind(wp, tp, seed=3)
+    t, dt = 0.0, 0.01
+    for _ in range(400):
+        wa, wb = a.step(t, dt), b.step_list(t, dt)
+        assert isinstance(wb, list) and np.asarray(wb).tobytes() == wa.tobytes()
+        t += dt
+    for s in np.linspace(0.0, 4.0, 81):  # the former array sum, term by term
+        exp = np.zeros(3)
+        for seg in wp.segments:
+            exp += np.asarray(seg.velocity) * _segment_factor(seg, s)
+        for g in wp.gusts:
+            exp += np.asarray(g.amplitude) * _gust_factor(g, s)
+        assert a.steady(s).tobytes() == exp.tobytes()

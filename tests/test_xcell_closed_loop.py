@@ -259,3 +259,42 @@ def test_velocity_step_with_load_observer(name, axis, amp):
     rise, over = step_metrics(ts, vs, amp)
     assert rise < 2.5 and over < 0.25, (rise, over)
     assert abs(vs[-1] - amp) < 0.1 * amp
+
+
+def test_update_paths_equal_the_compiled_cascade():
+    """``update`` and ``update_vector`` (inputs packed into one array) give the numbers of the
+    compiled cascade called with its seven input arrays, outputs and states bit for bit."""
+    import copy
+
+    from barlift.controller import adaptation_xcell as AX
+
+    cas = XCellCascadeParams(ref_frame="heading", load_hint="heading", load_observer_tau=0.3, k_acc_ff=0.5)
+    a = XCellAdaptation(cas, XCellParams(), rho=RHO, g=G)
+    b, c = copy.deepcopy(a), copy.deepcopy(a)
+    rng = np.random.default_rng(2)
+    out = np.empty(11)
+    for k in range(200):
+        cmd = list(rng.normal(size=4) * [2.0, 2.0, 0.5, 0.3])
+        q = rng.normal(size=4)
+        st = {"velocity": list(rng.normal(size=3)), "quaternion": list(q / np.linalg.norm(q)),
+              "angular_velocity": list(rng.normal(size=3) * 0.3),
+              "acceleration": None if k % 5 == 0 else list(rng.normal(size=3))}
+        f = None if k % 7 == 0 else list(rng.normal(size=3) * [2.0, 2.0, 5.0] + [0.0, 0.0, -25.0])
+        w = None if k % 2 else list(rng.normal(size=3))
+        z3 = np.zeros(3)
+        arr = [np.asarray(x, dtype=float) if x is not None else z3 for x in (st["acceleration"], f, w)]
+        AX._cascade(a._P, a._tbl, a.S, 0.005, np.asarray(cmd, dtype=float), np.asarray(st["velocity"]),
+                    np.asarray(st["quaternion"]), np.asarray(st["angular_velocity"]), arr[0],
+                    st["acceleration"] is not None, arr[1], f is not None, arr[2], w is not None, out)
+        act, tgt = b.update(0.005, cmd, st, f_ext=f, wind=w)
+        vec = c.update_vector(0.005, cmd, st["velocity"], st["quaternion"], st["angular_velocity"],
+                              st["acceleration"], f, w)
+        ref = out.tolist()
+        assert np.asarray(vec).tobytes() == out.tobytes() and [act[k] for k in c.vector_fields] == ref[:5]
+        assert tgt["quaternion"] == ref[5:9] and [tgt["yaw_rate"], tgt["thrust"]] == ref[9:]
+        assert a.S.tobytes() == b.S.tobytes() == c.S.tobytes()
+    with pytest.raises(ValueError, match="cmd"):
+        c.update_vector(0.005, [0.0, math.nan, 0.0, 0.0], [0.0] * 3, [1.0, 0.0, 0.0, 0.0], [0.0] * 3)
+    with pytest.raises(ValueError, match="cmd"):
+        c.update(0.005, [0.0, 0.0, 0.0], {"velocity": [0.0] * 3, "quaternion": [1.0, 0, 0, 0],
+                                           "angular_velocity": [0.0] * 3})

@@ -432,3 +432,35 @@ def test_bad_input_is_refused(params):
         h.step(0.001, {"collective": 0.1, "lon": 0.0, "lat": 0.0}, np.zeros(3), np.zeros(3))
     with pytest.raises(ValueError, match="f_ext"):
         h.step(0.001, {"collective": 0.1, "lon": 0.0, "lat": 0.0, "pedal": 0.0}, np.zeros(2), np.zeros(3))
+
+
+def test_step_state_is_the_former_step_then_state(params):
+    """``XCell.step_state`` (one compiled call: ENU→NED inputs, RK4, ENU outputs) gives the
+    numbers of the former path — ``frames.world_vec`` on the inputs, :func:`_advance`, then
+    :meth:`XCell.state` — bit for bit, and ``step``/``state`` agree with it."""
+    from barlift.sims import xcell as X
+    from barlift.sims.vehicles import STATE_VECTOR
+
+    kw = dict(rho=RHO, g=G, position=[1.0, 2.0, 10.0], velocity=[0.5, 0.0, 0.0], yaw=0.3, attach_offset=0.25)
+    a, b, c = (XCell(params, f_ext=[0.0, 1.0, -20.0], **kw) for _ in range(3))
+    rng = np.random.default_rng(7)
+    for k in range(60):
+        act = {"collective": a.trim_point["collective"] + 0.01 * rng.normal(), "lon": 0.01 * rng.normal(),
+               "lat": 0.01 * rng.normal(), "pedal": a.trim_point["pedal"] + 0.01 * rng.normal()}
+        f = list(rng.normal(size=3) * 5.0 + [0.0, 0.0, -20.0])
+        w = list(rng.normal(size=3)) if k % 3 else [0.0, -0.0, 0.0]
+        dt = 0.005 if k % 4 else 0.012
+        # the former XCell.step
+        for key, i in (("collective", 0), ("lon", 1), ("lat", 2), ("pedal", 3)):
+            a.ctrl[i] = act[key]
+        a.ctrl[4] = 0.0
+        n = max(1, int(math.ceil(dt / params.step - 1e-9)))
+        a.x = X._advance(a.x, a.ctrl, frames.world_vec(f), frames.world_vec(w), a.P, a.lam, a.aux, dt, n, a.out)
+        ref = a.state()
+        s = b.step_state(dt, act, f, w)
+        c.step(dt, act, np.array(f), np.array(w))
+        assert b.x.tobytes() == a.x.tobytes() == c.x.tobytes()
+        assert b.lam.tobytes() == a.lam.tobytes() and b.out.tobytes() == a.out.tobytes()
+        for key, i in STATE_VECTOR.items():
+            assert np.asarray(s[i]).tobytes() == np.asarray(ref[key]).tobytes(), key
+        assert c.state() == ref
