@@ -100,7 +100,17 @@ def test_xcell_state_equals_the_frames_definition():
 
 
 def test_payload_advance_equals_step():
-    from barlift.sims.payload import U_ATT, U_ATTV, U_PLAT, U_REF, U_REFV, U_WIND, Payload, PayloadParams, input_size
+    from barlift.sims.payload import (
+        U_ATT,
+        U_ATTV,
+        U_PLAT,
+        U_REF,
+        U_REFV,
+        U_WIND,
+        Payload,
+        PayloadParams,
+        input_size,
+    )
 
     a, b = (Payload(PayloadParams(), rho=1.151, g=9.7917) for _ in range(2))
     att = np.array([[0.0, -2.0, 10.0], [0.0, 2.0, 10.0]])
