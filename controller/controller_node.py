@@ -46,7 +46,7 @@ from barlift.bus.node import Node
 from barlift.controller import tasks as tk
 from barlift.controller.formation import ControllerParams, FormationController, LandingParams, Measurement
 from barlift.controller.paths import PlanarPathParams
-from barlift.controller.supervisor import FAILSAFE, IDLE
+from barlift.controller.supervisor import FAILSAFE, IDLE, LANDING, NAVIGATION, SETTLED
 
 UAV_TOPICS = ("uav/1/state", "uav/2/state")
 UGV_TOPICS = ("ugv/1/state", "ugv/2/state")
@@ -119,17 +119,19 @@ class ControllerNode(Node):
 
     # ------------------------------------------------------------------------------------------
     def _outputs(self, out, stage: str | None = None) -> dict:
-        v, vm, st = out.v_c, out.v_mc, out.status
+        v, st = out.v_c.tolist(), out.status
+        vm = [0.0, 0.0, 0.0, 0.0] if out.v_mc is None else out.v_mc.tolist()
+        t, k = self.t_out, self.k_out  # the stamp being produced (as self.msg)
         res = {
-            "uav/1/cmd_vel": self.msg(UavCmdVel, velocity=[float(x) for x in v[0:3]], yaw_rate=float(v[3])),
-            "uav/2/cmd_vel": self.msg(UavCmdVel, velocity=[float(x) for x in v[4:7]], yaw_rate=float(v[7])),
+            "uav/1/cmd_vel": UavCmdVel(t=t, k=k, velocity=v[0:3], yaw_rate=v[3]),
+            "uav/2/cmd_vel": UavCmdVel(t=t, k=k, velocity=v[4:7], yaw_rate=v[7]),
+            "ugv/1/cmd_vel": UgvCmdVel(t=t, k=k, velocity=vm[0:2]),
+            "ugv/2/cmd_vel": UgvCmdVel(t=t, k=k, velocity=vm[2:4]),
         }
-        vm = np.zeros(4) if vm is None else vm
-        res["ugv/1/cmd_vel"] = self.msg(UgvCmdVel, velocity=[float(vm[0]), float(vm[1])])
-        res["ugv/2/cmd_vel"] = self.msg(UgvCmdVel, velocity=[float(vm[2]), float(vm[3])])
         err = {k: (None if x is None else float(x)) for k, x in st["errors"].items()}
-        res["controller/status"] = self.msg(
-            ControllerStatus,
+        res["controller/status"] = ControllerStatus(
+            t=t,
+            k=k,
             stage=stage or st["stage"],
             V=float(st["V"]),
             errors=ControllerErrors(**err),
@@ -147,18 +149,29 @@ class ControllerNode(Node):
         return res
 
     def warmup(self) -> None:
-        """Load the compiled task and null-space kernels (numba cache) once, before t = 0: on the
-        paper's geometry, without touching the controller's state."""
-        from barlift.controller import nullspace as ns
-
+        """Load the compiled task, path, reference and null-space kernels (numba cache) once,
+        before t = 0: steps of a throw-away controller on the paper's geometry in each stage
+        (navigation with and without the d-band row, near an obstacle and without any, landing,
+        settled), without touching this node's controller state."""
         q = np.array([0.0, -2.0, 18.0, 0.0, 0.0, 2.0, 18.0, 0.0])
         ends = np.array([[0.0, -1.0, 14.0], [0.0, 1.0, 14.0]])
-        f = tk.formation(q)
-        bar = tk.bar_model(q, 0.0, 0.0, self.geom, "exact", f)
-        tk.sway_offset(q, ends, self.geom, f, np.zeros((2, 3)), np.zeros(8))
-        J = np.vstack([f.J_d, f.J_gamma1, bar.J_l[2]])
-        ns.navigation_law([(f.J_d[None, :], np.zeros(1)), (J, np.zeros(3)), (J, np.zeros(3)), (tk.J4, np.zeros(2))])
-        ns.solve_block(np.eye(4), np.zeros(4))
+        tk.formation(q)  # hold_output (failsafe)
+        ctl = FormationController(self.cp, self.lp, self.path, self.geom, self.bar_weight)
+        meas = Measurement(
+            t=0.0, q=q, q_dot=np.zeros(8), bar_center=ends.mean(axis=0), bar_ends=ends, bar_yaw=0.0, bar_pitch=0.0,
+            bar_end_velocities=np.zeros((2, 3)), forces=np.array([20.0, 20.0]), contact=(False, False),
+            contact_force=(0.0, 0.0), qm=np.array([1.0, 1.0, 1.0, -1.0]), qm_dot=np.zeros(4),
+            obstacles=np.array([[0.0, 0.0, 17.0]]), obstacle_velocities=np.zeros((1, 3)))
+        wide = q + np.array([0.0, 0.0, 0.0, 0.0, 0.0, 3.0, 0.0, 0.0])  # d outside the band
+        for stage in (NAVIGATION, LANDING, SETTLED):
+            for qq in (q, wide):
+                ctl.sup.stage = stage
+                meas.q = qq
+                meas.t += 0.02
+                ctl.update(meas, 0.02)
+        meas.obstacles = meas.obstacle_velocities = None  # no obstacle at all
+        ctl.sup.stage = NAVIGATION
+        ctl.update(meas, 0.02)
 
     def initial(self):
         return self._outputs(self.ctl.hold_output(0.0, IDLE), IDLE)
@@ -193,7 +206,6 @@ class ControllerNode(Node):
         u1, u2 = inputs.get("ugv/1/state"), inputs.get("ugv/2/state")
         if u1 is None or u2 is None:
             return None, None
-        qm = np.array([u1.position[0], u1.position[1], u2.position[0], u2.position[1]], float)
         vel = []
         for u in (u1, u2):
             if u.velocity is not None:
@@ -201,7 +213,8 @@ class ControllerNode(Node):
             else:  # unicycle kinematics of the control point (models/ground_robot.md)
                 c, s = math.cos(u.heading), math.sin(u.heading)
                 vel.extend([u.speed * c - self.ugv_a * u.yaw_rate * s, u.speed * s + self.ugv_a * u.yaw_rate * c])
-        return qm, np.array(vel, float)
+        r = np.array([[*u1.position, *u2.position], vel], float)  # [q_m; q̇_m]
+        return r[0], r[1]
 
     def step(self, t, dt, inputs):
         self.steps += 1
@@ -218,35 +231,40 @@ class ControllerNode(Node):
             return self._outputs(self.ctl.hold_output(t, FAILSAFE, q), FAILSAFE)
         if s1 is None or s2 is None:
             return self._outputs(self.ctl.hold_output(t, IDLE), IDLE)
-        meas = Measurement(t=float(t), q=self._q(s1, s2), q_dot=self._q_dot(s1, s2))
+        qq = self._q_rates(s1, s2)
+        meas = Measurement(t=float(t), q=qq[0], q_dot=qq[1])
         ps = inputs.get("payload/state")
         if ps is not None:
-            meas.bar_center = np.asarray(ps.bar_center, float)
-            meas.bar_ends = np.asarray(ps.bar_ends, float)
+            bar = np.array([*ps.bar_ends, *ps.bar_end_velocities, ps.bar_center], float)
+            meas.bar_ends, meas.bar_end_velocities, meas.bar_center = bar[0:2], bar[2:4], bar[4]
             meas.bar_yaw = float(ps.bar_yaw)
             meas.bar_pitch = float(ps.bar_pitch)
             meas.alpha = float(ps.alpha)
             meas.alpha_dot = float(ps.alpha_dot)
-            meas.bar_end_velocities = np.asarray(ps.bar_end_velocities, float)
-            meas.forces = np.linalg.norm(np.asarray(ps.cable_force, float), axis=1)
+            meas.forces = np.array([math.sqrt(x * x + y * y + z * z) for x, y, z in ps.cable_force])  # ‖F_i‖
             meas.contact = (bool(ps.in_contact[0]), bool(ps.in_contact[1]))
             meas.contact_force = (float(ps.contact_force[0]), float(ps.contact_force[1]))
         meas.qm, meas.qm_dot = self._robot_state(t, inputs)
         ob = inputs.get("env/obstacles")
         if ob is not None and len(ob.positions):
-            meas.obstacles = np.asarray(ob.positions, float)
-            if len(ob.velocities) == len(ob.positions):
-                meas.obstacle_velocities = np.asarray(ob.velocities, float)
+            n = len(ob.positions)
+            if len(ob.velocities) == n:
+                o = np.array([*ob.positions, *ob.velocities], float)
+                meas.obstacles, meas.obstacle_velocities = o[:n], o[n:]
+            else:
+                meas.obstacles = np.asarray(ob.positions, float)
         out = self.ctl.update(meas, dt)
         for kind, detail in out.events:
             self.event(kind, detail)
         return self._outputs(out)
 
     @staticmethod
-    def _q(s1: UavState, s2: UavState) -> np.ndarray:
-        return np.array([*s1.position, s1.yaw, *s2.position, s2.yaw], float)
+    def _q_rates(s1: UavState, s2: UavState) -> np.ndarray:
+        """(2, 8): q = [ξ1, ψ1, ξ2, ψ2] (m, rad) and q̇ = [v1, ψ̇1, v2, ψ̇2] (world m/s; yaw rate ≈
+        body z rate, rad/s)."""
+        return np.array([[*s1.position, s1.yaw, *s2.position, s2.yaw],
+                         [*s1.velocity, s1.angular_velocity[2], *s2.velocity, s2.angular_velocity[2]]], float)
 
     @staticmethod
-    def _q_dot(s1: UavState, s2: UavState) -> np.ndarray:
-        """[v1, ψ̇1, v2, ψ̇2] (world m/s; yaw rate ≈ body z rate, rad/s)."""
-        return np.array([*s1.velocity, s1.angular_velocity[2], *s2.velocity, s2.angular_velocity[2]], float)
+    def _q(s1: UavState, s2: UavState) -> np.ndarray:
+        return ControllerNode._q_rates(s1, s2)[0]

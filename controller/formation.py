@@ -68,6 +68,7 @@ from typing import Annotated, Literal
 import msgspec
 import numpy as np
 from msgspec import Meta
+from numba import njit
 
 from barlift.controller import nullspace as ns
 from barlift.controller import tasks as tk
@@ -305,18 +306,22 @@ class Output:
 
 
 class LowPass:
-    """First-order low-pass y' = (x − y)/τ, exact discretisation; starts at the first sample."""
+    """First-order low-pass y' = (x − y)/τ, exact discretisation; starts at the first sample.
+    x: a float (y is then a float) or an array."""
 
     def __init__(self, tau: float):
         self.tau = tau
         self.y = None
 
     def update(self, x, dt: float):
-        x = np.asarray(x, float)
+        if not isinstance(x, float):
+            x = np.asarray(x, float)
         if self.y is None or dt <= 0.0:
-            self.y = x.copy() if self.y is None else self.y
+            if self.y is None:
+                self.y = x if isinstance(x, float) else x.copy()
         else:
-            self.y = self.y + (1.0 - math.exp(-dt / self.tau)) * (x - self.y)
+            step = _lowpass_step if isinstance(x, float) else _nb_lowpass_step
+            self.y = step(self.y, x, 1.0 - math.exp(-dt / self.tau))
         return self.y
 
     def reset(self):
@@ -337,7 +342,7 @@ class FilteredRate:
             dx = x - self.prev
             if self.angle:
                 dx = tk.wrap_2pi(dx)
-            self.value = float(self.lp.update(dx / dt, dt))
+            self.value = float(self.lp.update(float(dx / dt), dt))
         self.prev = x
         return self.value
 
@@ -347,10 +352,223 @@ class FilteredRate:
         self.value = 0.0
 
 
-def _errors(**kw) -> dict:
-    base = {k: 0.0 for k in ("d", "gamma1", "z", "x", "y", "gamma2", "psi1", "psi2")}
-    base.update({k: float(v) for k, v in kw.items() if v is not None})
-    return base
+def _errors(d=0.0, gamma1=0.0, z=0.0, x=0.0, y=0.0, gamma2=0.0, psi1=0.0, psi2=0.0) -> dict:
+    return {"d": float(d), "gamma1": float(gamma1), "z": float(z), "x": float(x), "y": float(y),
+            "gamma2": float(gamma2), "psi1": float(psi1), "psi2": float(psi2)}
+
+
+def _lowpass_step(y, x, a):
+    """y + a (x − y) (:class:`LowPass`): plain Python for floats, compiled for arrays."""
+    return y + a * (x - y)
+
+
+_nb_lowpass_step = njit(cache=True)(_lowpass_step)
+
+
+@njit(cache=True)
+def _stack_tasks(m1, J_V, J_d, J_g1, J_g2, J_b):
+    """Task Jacobians stacked by priority (8 columns): m1 rows of task 1 — [J_V] (m1 = 1),
+    [J_V; J_d] (m1 = 2, the d band as a constraint) or none (m1 = 0: landing, settled) — then
+    [J_d; J_γ1; J_bz] (task 2), [J_bx; J_by; J_γ2] (task 3), [J_ψ1; J_ψ2] (task 4); J_b (3, 8)
+    is the bar g.c. Jacobian J_ℓ (or that of the UAV midpoint, settled)."""
+    J = np.zeros((m1 + 8, 8))
+    if m1 >= 1:
+        J[0] = J_V
+    if m1 == 2:
+        J[1] = J_d
+    J[m1] = J_d
+    J[m1 + 1] = J_g1
+    J[m1 + 2] = J_b[2]
+    J[m1 + 3] = J_b[0]
+    J[m1 + 4] = J_b[1]
+    J[m1 + 5] = J_g2
+    J[m1 + 6, 3] = 1.0  # J_ψ1 = e4
+    J[m1 + 7, 7] = 1.0  # J_ψ2 = e8
+    return J
+
+
+@njit(cache=True)
+def _robot_law(J_dm, J_gm, v_star, th, dm, bar_length, gamma_ref, gamma_ref_dot, gamma_m, K_m1, k_dm1, k_dm2, k_gm1,
+               k_gm2, wrap_2):
+    """The robots' block of the landing law (20): v_m,c = [J_m; J_dm; J_γm]⁺ b_m with b_m of
+    :func:`barlift.controller.nullspace.robot_rhs` (arguments as its compiled ``_robot_rhs``) and
+    J_m = ½[I2 I2] (:data:`tasks.J_M`). Returns [v_m,c (4), wrapped γ_ref − γ_m] (5,)."""
+    b, e = ns._robot_rhs(v_star, th, dm, bar_length, gamma_ref, gamma_ref_dot, gamma_m, K_m1, k_dm1, k_dm2, k_gm1,
+                         k_gm2, wrap_2)
+    J = np.empty((4, 4))
+    J[0:2] = tk.J_M
+    J[2] = J_dm
+    J[3] = J_gm
+    out = np.empty(5)
+    out[0:4] = ns._solve_block(J, b)
+    out[4] = e
+    return out
+
+
+@njit(cache=True)
+def _sway_gain(q, e, lB, lC, attach_offset, lam, d, gamma2, J_d, J_gamma1, J_gamma2, rate, ev, qd, c, lead):
+    """c_j (s_j + τ_s ṡ_j) of the anti-sway term (the lead on the lateral, longitudinal and yaw
+    parts, when the rate is known), s the measured bar's offset from its static hang
+    (:func:`barlift.controller.tasks.sway_offset`; same arguments), c (5,) the gains, lead τ_s.
+    Returns [c·(s + τ_s ṡ) (5), e⊥ (3), e∥ (3)] (11,)."""
+    s, s_dot, e_perp, e_par, _ = tk._sway_offset(q, e, lB, lC, attach_offset, lam, d, gamma2, J_d, J_gamma1,
+                                                 J_gamma2, rate, ev, qd)
+    x = s.copy()
+    if rate and lead > 0.0:
+        x[0] += lead * s_dot[0]
+        x[1] += lead * s_dot[1]
+        x[3] += lead * s_dot[3]
+    out = np.empty(11)
+    out[0:5] = c * x
+    out[5:8] = e_perp
+    out[8:11] = e_par
+    return out
+
+
+@njit(cache=True)
+def _nav_core(D, sp, vhat, psi_prev, half, q, xl, bar_yaw, d, Jm, X, J_V, V, A_V, g1_t, g1_dot_star, sway, has_sway,
+              K, band, solve):
+    """The navigation stage (paper Section 4.1, NOTES §5) in one call: the references of
+    :func:`_uav_refs` (D, sp, vhat, psi_prev, half as there), the task errors d̃ (13), z̃_ℓ, x̃_ℓ,
+    ỹ_ℓ (measured bar centre xl), γ̃2 (measured bar yaw, modulo π), ψ̃_i (modulo 2π) and γ̃1
+    (given, with γ̇1*), the right-hand sides
+
+        b1 = −k_V V − A_V                                                        (11)
+        b2 = [k_d1 tanh(k_d2 d̃); γ̇1* + γ̃1; ż_ℓ* + k_ℓz1 tanh(k_ℓz2 z̃_ℓ) − A_ℓz]        (15)
+        b3 = [ẋ_ℓ* + k_ℓx1 tanh(k_ℓx2 x̃_ℓ) − A_ℓx; ẏ_ℓ* + k_ℓy1 tanh(k_ℓy2 ỹ_ℓ) − A_ℓy;
+              γ̇2* + k_γ2,1 tanh(k_γ2,2 γ̃2)]                                       (17)
+        b4 = [ψ̇_i* + k_ψi,1 tanh(k_ψi,2 ψ̃_i)]_i                                     (18)
+
+    with the anti-sway term sway (5,) [x, y, z, γ2, γ1] added to the bar rows when has_sway
+    (not to the γ1 row: that one distributes the weight), the d row also in priority 1 when
+    band (``d_band = "constraint"``) and d̃ ≠ 0, the stacked Jacobian (:func:`_stack_tasks`) and,
+    when solve, the law (19) with the paper's projectors (nullspace ``_paper``). Jm (12, 8) and
+    X (4, 3) are the Jacobians and bar points of :func:`_model` (J_d, J_γ1, J_γ2, J_ℓ; A_ℓ = X[3]).
+    K: [k_V, k_d (2), k_ℓz (2), k_ℓx (2), k_ℓy (2), k_γ2 (2), k_ψ1 (2), k_ψ2 (2), d band (2)].
+    Returns (J (m, 8), b (m,), contributions (4, 8), task velocities (4, 8), out (29,)) with
+    out = [v_c (8), d̃, γ̃1, z̃_ℓ, x̃_ℓ, ỹ_ℓ, γ̃2, ψ̃1, ψ̃2, the 12 values of :func:`_uav_refs`, m1]
+    (m1 = rows of task 1; v_c, contributions and task velocities zero without solve)."""
+    refs = _uav_refs(D, sp, vhat, psi_prev, half)
+    g2s_dot = refs[1]
+    d_t = ns.nb_d_band_error(d, K[15], K[16])
+    ex, ey, ez = D[0, 0] - xl[0], D[0, 1] - xl[1], D[0, 2] - xl[2]
+    g2_t = tk.nb_wrap_pi(refs[0] - bar_yaw)
+    psi_t1 = tk.nb_wrap_2pi(refs[2] - q[3])
+    psi_t2 = tk.nb_wrap_2pi(refs[3] - q[7])
+    m1 = 2 if band and d_t != 0.0 else 1
+    b = np.empty(m1 + 8)
+    b[0] = ns.nb_rhs_avoidance(V, A_V, K[0])[0]
+    r = m1
+    b[r] = K[1] * math.tanh(K[2] * d_t)
+    if m1 == 2:  # the d row joins priority 1
+        b[1] = b[r]
+    b[r + 1] = g1_dot_star + g1_t
+    b[r + 2] = D[1, 2] + K[3] * math.tanh(K[4] * ez) - X[3, 2]
+    b[r + 3] = D[1, 0] + K[5] * math.tanh(K[6] * ex) - X[3, 0]
+    b[r + 4] = D[1, 1] + K[7] * math.tanh(K[8] * ey) - X[3, 1]
+    b[r + 5] = g2s_dot + K[9] * math.tanh(K[10] * g2_t)
+    b[r + 6] = refs[4] + K[11] * math.tanh(K[12] * psi_t1)
+    b[r + 7] = refs[5] + K[13] * math.tanh(K[14] * psi_t2)
+    if has_sway:
+        b[r + 2] += sway[2]
+        b[r + 3] += sway[0]
+        b[r + 4] += sway[1]
+        b[r + 5] += sway[3]
+    J = _stack_tasks(m1, J_V, Jm[0], Jm[1], Jm[2], Jm[9:12])
+    out = np.zeros(29)
+    if solve:
+        contrib, vk, v = ns._paper(J, b, np.array([0, m1, m1 + 3, m1 + 6, m1 + 8]))
+        out[0:8] = v
+    else:
+        contrib, vk = np.zeros((4, 8)), np.zeros((4, 8))
+    out[8], out[9], out[10], out[11] = d_t, g1_t, ez, ex
+    out[12], out[13], out[14], out[15] = ey, g2_t, psi_t1, psi_t2
+    out[16:28] = refs
+    out[28] = m1
+    return J, b, contrib, vk, out
+
+
+@njit(cache=True)
+def _uav_refs(D, sp, vhat, psi_prev, half):
+    """UAV and bar-yaw references of the navigation stage from the bar trajectory D (4, 3) (rows
+    ξ_ℓ*, ξ̇_ℓ*, ξ̈_ℓ*, ξ⃛_ℓ*) with sp = ‖ẋy_ℓ*‖ and half = d/2: ξ_i* = ξ_ℓ* ± (d/2)v̂,
+    ψ_i* = atan2(ẏ_i*, ẋ_i*), γ2* = atan2(ẏ_ℓ*, ẋ_ℓ*) and their rates. Below 1e-6 m/s the last
+    heading v̂ (vhat (2,), updated in place) is held, and ψ_i* holds psi_prev[i] (NaN: none yet;
+    updated in place). Returns [γ2*, γ̇2*, ψ1*, ψ2*, ψ̇1*, ψ̇2*, ξ1* (3), ξ2* (3)] (12,)."""
+    vxy = np.array([D[1, 0], D[1, 1]])
+    axy = np.array([D[2, 0], D[2, 1]])
+    jxy = np.array([D[3, 0], D[3, 1]])
+    if sp > 1e-6:
+        u = vxy / sp
+        ua = np.dot(u, axy)
+        ud = (axy - u * ua) / sp
+        udd = (jxy - ud * ua - u * (np.dot(ud, axy) + np.dot(u, jxy))) / sp - ud * ua / sp
+        vhat[0], vhat[1] = u[0], u[1]
+        g2s = math.atan2(vxy[1], vxy[0])
+        g2s_dot = (vxy[0] * axy[1] - vxy[1] * axy[0]) / (sp * sp)
+    else:
+        u, ud, udd = vhat.copy(), np.zeros(2), np.zeros(2)
+        g2s, g2s_dot = math.atan2(u[1], u[0]), 0.0
+    out = np.empty(12)
+    out[0], out[1] = g2s, g2s_dot
+    for i in range(2):
+        c = (1.0 if i == 0 else -1.0) * half
+        out[6 + 3 * i] = D[0, 0] + c * u[0]
+        out[7 + 3 * i] = D[0, 1] + c * u[1]
+        out[8 + 3 * i] = D[0, 2]
+        vi = vxy + c * ud
+        ai = axy + c * udd
+        n2 = np.dot(vi, vi)
+        if n2 > 1e-12:
+            ps = math.atan2(vi[1], vi[0])
+            pd = (vi[0] * ai[1] - vi[1] * ai[0]) / n2
+        else:
+            ps = g2s if math.isnan(psi_prev[i]) else psi_prev[i]
+            pd = 0.0
+        psi_prev[i] = ps
+        out[2 + i], out[4 + i] = ps, pd
+    return out
+
+
+@njit(cache=True)
+def _model(q, alpha, alpha_dot, lB, lC, attach_offset, lam, exact, P, a, n, expo_far, xl, has_xl, qm, qm_dot, robots,
+           rate_m, h_r, sway, e, ev, qd, rate, c, lead):
+    """The task variables of one step in one call: the formation and the bar model of eqs.
+    (4)–(7) (:func:`barlift.controller.tasks.formation_bar`; q, α, α̇, geometry, exact), the
+    offsets of the potential (8) (tasks ``_potential_offsets``: obstacles P (N, 3), a, n, cut-off
+    exponent), when robots the robots' formation with the midpoint velocity
+    (:func:`barlift.controller.tasks.robots_with_rate`: qm, qm_dot, rate_m) and the switch
+    distance d_r and touchdown x-y error (:func:`_landing_distance`, bar centre xl, the model's
+    ξ_ℓ without has_xl, h_r), and when sway the anti-sway gain (:func:`_sway_gain`: e, ev, qd,
+    rate, c, lead). Returns (J (12, 8) = [J_d; J_γ1; J_γ2; J_ℓ1; J_ℓ2; J_ℓ], X (4, 3) = [ξ_ℓ1;
+    ξ_ℓ2; ξ_ℓ; A_ℓ], r (N, 3), exponents (N,), v (35,) = [d, γ1, γ2, h, far (0/1), ξ_c (3),
+    robots (12: ξ_m, J_dm, J_γm, ξ̇_m), d_m, γ_m, d_r, x-y error, sway gain (11)])."""
+    d, g1, g2, Jf, X, Jb, h = tk._formation_bar(q, alpha, alpha_dot, lB, lC, attach_offset, lam, exact)
+    xi_c, r, expo, far = tk._potential_offsets(q, X[2], P, a, n, expo_far)
+    J = np.empty((12, 8))
+    J[0:3] = Jf
+    J[3:6] = Jb[0]
+    J[6:9] = Jb[1]
+    J[9:12] = Jb[2]
+    v = np.zeros(35)
+    v[0], v[1], v[2], v[3], v[4] = d, g1, g2, h, 1.0 if far else 0.0
+    v[5:8] = xi_c
+    if robots:
+        rob, dm, gm = tk._robots(qm, qm_dot, rate_m)
+        v[8:20] = rob
+        v[20], v[21] = dm, gm
+        v[22], v[23] = _landing_distance(xl if has_xl else X[2], rob[0:2], h_r)
+    if sway:
+        v[24:35] = _sway_gain(q, e, lB, lC, attach_offset, lam, d, g2, Jf[0], Jf[1], Jf[2], rate, ev, qd, c, lead)
+    return J, X, r, expo, v
+
+
+@njit(cache=True)
+def _landing_distance(xl, xi_m, h_r):
+    """(‖ξ_ℓ − [ξ_m; h_r]‖, ‖xy_ℓ − ξ_m‖) (m): the switch distance d_r and the touchdown x-y error."""
+    e = np.array([xl[0] - xi_m[0], xl[1] - xi_m[1], xl[2] - h_r])
+    exy = np.array([xl[0] - xi_m[0], xl[1] - xi_m[1]])
+    return math.sqrt(np.dot(e, e)), math.sqrt(np.dot(exy, exy))
 
 
 class FormationController:
@@ -386,10 +604,28 @@ class FormationController:
         self._sway_free = True  # the bar hangs free (no contact yet): the anti-sway term acts
         self.t_prev: float | None = None
         self._vhat = np.array([math.cos(self.p.trajectory.heading), math.sin(self.p.trajectory.heading)])
-        self._psi_prev = [None, None]
+        self._psi_prev = np.full(2, np.nan)  # last UAV yaw references (NaN: none yet)
         self._z_td0: float | None = None
         self._hold: dict | None = None
         self.d_ref = 0.5 * (self.p.d_min + self.p.d_max)
+        # per-step constants
+        self._d_band = (self.p.d_min + self.p.d_margin, self.p.d_max - self.p.d_margin)
+        self._sway_c = np.asarray(self.p.sway_damping, float)
+        self._sway_on = any(self.p.sway_damping)
+        self._zero8 = np.zeros(8)
+        self._zero5 = np.zeros(5)
+        self._zero4 = np.zeros(4)
+        self._zero3 = np.zeros(3)
+        self._zero23 = np.zeros((2, 3))
+        g = self.geom
+        self._geom_f = (float(g.bar_length), float(g.cable_length), float(g.attach_offset), float(g.lam))
+        self._field_a = tk._field_scales(self.field.a)
+        self._expo_far = tk.potential_cutoff(self.field)
+        p = self.p  # gains of the navigation law (_nav_core)
+        self._K = np.array([p.k_v, *p.k_d, *p.k_lz, *p.k_lx, *p.k_ly, *p.k_gamma2, *p.k_psi1, *p.k_psi2,
+                            *self._d_band], dtype=np.float64)
+        self._J_mid = 0.5 * tk.SUM_POS  # Jacobian of the UAV midpoint (settled)
+        self._k_dm, self._k_gm = tuple(map(float, self.L.k_dm)), tuple(map(float, self.L.k_gammam))
 
     @property
     def stage(self) -> str:
@@ -416,67 +652,63 @@ class FormationController:
 
     # ------------------------------------------------------------------------------------------
     def _nav_refs(self, t: float):
+        """Navigation references at t (s): (D (4, 3) of ξ_ℓ*(t), [ξ1*, ξ2*] (lists, m), γ2*, γ̇2*,
+        [ψ1*, ψ2*], [ψ̇1*, ψ̇2*]) (:func:`_uav_refs`)."""
         D = self.traj.evaluate(t)
-        p, v, a, j = D
-        vxy, axy, jxy = v[:2], a[:2], j[:2]
-        sp = math.hypot(vxy[0], vxy[1])
-        if sp > 1e-6:
-            u = vxy / sp
-            ud = (axy - u * (u @ axy)) / sp
-            spd = u @ axy
-            udd = (jxy - ud * (u @ axy) - u * (ud @ axy + u @ jxy)) / sp - ud * spd / sp
-            self._vhat = u
-            g2s = math.atan2(vxy[1], vxy[0])
-            g2s_dot = (vxy[0] * axy[1] - vxy[1] * axy[0]) / (sp * sp)
-        else:
-            u, ud, udd = self._vhat, np.zeros(2), np.zeros(2)
-            g2s, g2s_dot = math.atan2(u[1], u[0]), 0.0
-        half = 0.5 * self.d_ref
-        refs_uav, psi, psi_dot = [], [], []
-        for i, sgn in enumerate((1.0, -1.0)):
-            xi = p.copy()
-            xi[:2] += sgn * half * u
-            refs_uav.append(xi)
-            vi = vxy + sgn * half * ud
-            ai = axy + sgn * half * udd
-            n2 = vi @ vi
-            if n2 > 1e-12:
-                ps = math.atan2(vi[1], vi[0])
-                pd = (vi[0] * ai[1] - vi[1] * ai[0]) / n2
-            else:
-                ps = self._psi_prev[i] if self._psi_prev[i] is not None else g2s
-                pd = 0.0
-            self._psi_prev[i] = ps
-            psi.append(ps)
-            psi_dot.append(pd)
-        return D, refs_uav, g2s, g2s_dot, psi, psi_dot
+        o = _uav_refs(D, math.hypot(D[1, 0], D[1, 1]), self._vhat, self._psi_prev, 0.5 * self.d_ref).tolist()
+        return D, [o[6:9], o[9:12]], o[0], o[1], o[2:4], o[4:6]
 
-    def _robot_path(self, meas: Measurement):
-        """Closest point, tangent and references of the robots' path (Section 4.2)."""
-        rb = tk.robots(meas.qm)
+    def _measure(self, q: np.ndarray, meas: Measurement):
+        """Task variables at q (:func:`_model`): (Formation, BarModel, Potential, Robots or None,
+        ξ̇_m (2,) or None, (d_r, touchdown x-y error) or None, anti-sway gain (11,) or None — this
+        one while the bar hangs free, with a measured bar, ``controller.sway_damping`` on — and
+        (J, X) of :func:`_model`, of which the formation and bar model are views)."""
+        p, L = self.p, self.L
+        if p.jacobian not in ("exact", "printed"):
+            raise ValueError(f"controller.jacobian: expected 'exact' or 'printed', got {p.jacobian!r}")
+        has_xl, robots = meas.bar_center is not None, meas.qm is not None
+        sway = self._sway_on and meas.bar_ends is not None and self._sway_free
+        e, rate, ev, qd = (tk.sway_arrays(meas.bar_ends, meas.bar_end_velocities, meas.q_dot) if sway
+                           else (self._zero23, False, self._zero23, self._zero8))
+        rate_m = robots and meas.qm_dot is not None
+        J, X, r, expo, v = _model(
+            np.ascontiguousarray(q, dtype=np.float64), float(meas.alpha), float(p.a_l_gain * meas.alpha_dot),
+            *self._geom_f, p.jacobian == "exact", tk.obstacle_points(meas.obstacles), self._field_a, p.n,
+            self._expo_far, np.ascontiguousarray(meas.bar_center, dtype=np.float64) if has_xl else self._zero3,
+            has_xl, np.ascontiguousarray(meas.qm, dtype=np.float64) if robots else self._zero4,
+            np.ascontiguousarray(meas.qm_dot, dtype=np.float64) if rate_m else self._zero4, robots, rate_m, L.h_r,
+            sway, e, ev, qd, rate, self._sway_c, float(p.sway_lead))
+        vl = v.tolist()
+        f = tk.Formation(vl[0], vl[1], vl[2], J[0], J[1], J[2])
+        bar = tk.BarModel(X[0], X[1], X[2], J[3:6], J[6:9], J[9:12], X[3], vl[3])
+        pot = tk.potential_field(v[5:8], r, expo, vl[4] != 0.0, meas.obstacle_velocities, bar, self.field)
+        gain = v[24:35] if sway else None
+        if not robots:
+            return f, bar, pot, None, None, None, gain, (J, X)
+        rb = tk.Robots(v[8:10], vl[20], vl[21], tk.J_M, v[10:14], v[14:18])
+        return f, bar, pot, rb, v[18:20], (vl[22], vl[23]), gain, (J, X)
+
+    def _robot_path(self, rb: tk.Robots, xi_m_dot: np.ndarray):
+        """Closest point, tangent and references of the robots' path (Section 4.2) for the robots'
+        formation rb and midpoint velocity ξ̇_m (2,) m/s."""
         xi_m = rb.xi_m
-        xi_m_dot = np.zeros(2) if meas.qm_dot is None else tk.J_M @ meas.qm_dot
-        s = self.path.closest(xi_m)
-        s_dot = self.path.s_rate(s, xi_m, xi_m_dot)
-        D = self.path.derivatives(s)
-        theta = math.atan2(D[1][1], D[1][0])
-        theta_dot = self.path.dtheta_ds(s) * s_dot
-        v_star = self.path.speed * np.array([math.cos(theta), math.sin(theta)])
+        s, s_dot, D, dtheta = self.path.track(xi_m, xi_m_dot)
+        theta = math.atan2(D[1, 1], D[1, 0])
+        theta_dot = dtheta * s_dot
+        sp = self.path.speed
+        v_star = np.array([sp * math.cos(theta), sp * math.sin(theta)])
         return dict(rb=rb, xi_m=xi_m, xi_m_dot=xi_m_dot, s=s, s_dot=s_dot, theta=theta, theta_dot=theta_dot,
                     v_star=v_star, xi_star=D[0])
 
     def _robot_cmd(self, rp: dict, gamma_ref: float, gamma_ref_dot: float):
         L = self.L
         rb = rp["rb"]
-        wrap = "2pi" if L.keep_order else "pi"
-        b = ns.robot_rhs(rp["v_star"], rp["xi_star"], rp["xi_m"], rb.dm, self.geom.bar_length, gamma_ref,
-                         gamma_ref_dot, rb.gamma_m, L.K_m1, L.K_m2, tuple(L.k_dm), tuple(L.k_gammam), wrap)
-        J = np.vstack([rb.J_m, rb.J_dm, rb.J_gamma_m])
-        vm = ns.solve_block(J, b)
-        eg = tk.wrap_2pi(gamma_ref - rb.gamma_m) if L.keep_order else tk.wrap_pi(gamma_ref - rb.gamma_m)
-        err = dict(xm=rp["xi_star"][0] - rp["xi_m"][0], ym=rp["xi_star"][1] - rp["xi_m"][1],
-                   dm=self.geom.bar_length - rb.dm, gammam=eg)
-        return vm, err
+        th = ns.robot_tanh(L.K_m2, rp["xi_star"], rp["xi_m"])
+        o = _robot_law(rb.J_dm, rb.J_gamma_m, rp["v_star"], th, rb.dm, self.geom.bar_length, gamma_ref, gamma_ref_dot,
+                       rb.gamma_m, L.K_m1, *self._k_dm, *self._k_gm, L.keep_order)
+        (xs, ys), (xm, ym) = rp["xi_star"].tolist(), rp["xi_m"].tolist()
+        err = dict(xm=xs - xm, ym=ys - ym, dm=self.geom.bar_length - rb.dm, gammam=float(o[4]))
+        return o[0:4], err
 
     def _path_gamma(self, rp: dict) -> float:
         """Robots' relative-orientation reference along the path: θ* (+π with keep_order: robot 1
@@ -487,16 +719,16 @@ class FormationController:
     def update(self, meas: Measurement, dt: float) -> Output:
         """One control step at measurement time ``meas.t`` (s); dt (s) = nominal period (the
         filters use the measurement-time difference when it is positive)."""
-        p, L, geom = self.p, self.L, self.geom
+        p, L = self.p, self.L
         t = float(meas.t)
         fdt = dt if self.t_prev is None or t - self.t_prev <= 0.0 else t - self.t_prev
         self.t_prev = t
         q = np.asarray(meas.q, float)
         if self.sup.stage == FAILSAFE:
             return self.hold_output(t, FAILSAFE, q)
-        f = tk.formation(q)
-        bar = tk.bar_model(q, meas.alpha, p.a_l_gain * meas.alpha_dot, geom, p.jacobian, f)
-        pot = tk.potential(q, bar, meas.obstacles, meas.obstacle_velocities, self.field)
+        if meas.contact is not None and any(meas.contact):
+            self._sway_free = False  # a bar end touched a platform: no free suspension any more
+        f, bar, pot, rb, xi_m_dot, dist, sway_gain, model = self._measure(q, meas)
         # measured bar (NOTES §3); the model bar stands in without payload/state
         xl = bar.xi_l if meas.bar_center is None else np.asarray(meas.bar_center, float)
         bar_yaw = f.gamma2 if meas.bar_yaw is None else float(meas.bar_yaw)
@@ -510,15 +742,14 @@ class FormationController:
             f_fil = None
         rho = p.rho(t)
         robots = meas.qm is not None
-        rp = self._robot_path(meas) if robots else None
+        rp = self._robot_path(rb, xi_m_dot) if robots else None
         # supervisor
         events: list[tuple[str, str]] = []
         sx = SupervisorInputs(t=t, V=pot.V, robots=robots)
         if robots:
-            lp = np.array([rp["xi_m"][0], rp["xi_m"][1], L.h_r])
-            sx.d_r = float(np.linalg.norm(xl - lp))
+            rp["d_r"], sx.bar_xy_error = dist
+            sx.d_r = rp["d_r"]
             sx.bar_height = float(xl[2] - L.h_r)
-            sx.bar_xy_error = float(np.linalg.norm(xl[:2] - rp["xi_m"]))
             sx.contact = meas.contact
             sx.contact_force = meas.contact_force
         prev_stage = self.sup.stage
@@ -532,15 +763,13 @@ class FormationController:
             if stage == TOUCHDOWN:
                 self._z_td0 = None
         diag = dict(formation=f, bar=bar, potential=pot)
-        if meas.contact is not None and any(meas.contact):
-            self._sway_free = False  # a bar end touched a platform: no free suspension any more
-        sway = self._sway(q, f, meas, fdt) if stage in (NAVIGATION, LANDING, TOUCHDOWN) and self._sway_free else None
+        sway = self._sway(sway_gain, fdt) if stage in (NAVIGATION, LANDING, TOUCHDOWN) and sway_gain is not None else None
         if sway is not None:
             diag["sway"] = sway
         vm = None
         rerr: dict = {}
         if stage == NAVIGATION:
-            v, status, d2 = self._navigation(t, q, f, bar, pot, xl, bar_yaw, f_fil, rho, fdt, sway)
+            v, status, d2 = self._navigation(t, q, f, model, pot, xl, bar_yaw, f_fil, rho, fdt, sway)
             diag.update(d2)
             if robots:
                 vm, rerr = self._robot_cmd(rp, self._path_gamma(rp), rp["theta_dot"])
@@ -558,12 +787,12 @@ class FormationController:
         status["errors"].update({k: float(x) for k, x in rerr.items()})
         status.update(
             stage=stage, V=pot.V, d=f.d, gamma1=f.gamma1, gamma2=f.gamma2, rho=rho,
-            force_raw=[float(x) for x in f_raw],
+            force_raw=f_raw.tolist(),
             force_filtered=[0.0, 0.0] if f_fil is None else [float(x) for x in f_fil],
         )
         if robots:
-            status["robot_reference"] = [float(x) for x in rp["xi_star"]]
-        if not np.all(np.isfinite(v)) or (vm is not None and not np.all(np.isfinite(vm))):
+            status["robot_reference"] = rp["xi_star"].tolist()
+        if not all(map(math.isfinite, v.tolist())) or (vm is not None and not all(map(math.isfinite, vm.tolist()))):
             events += self.failsafe(t, "non-finite velocity command")
             out = self.hold_output(t, FAILSAFE, q)
             out.events = events
@@ -571,71 +800,48 @@ class FormationController:
         return Output(v, vm, status, events, diag)
 
     # ------------------------------------------------------------------------------------------
-    def _sway(self, q, f, meas: Measurement, dt: float) -> np.ndarray | None:
+    def _sway(self, x: np.ndarray, dt: float) -> np.ndarray:
         """Anti-sway term (5,) [x, y, z m/s; γ2, γ1 rad/s] of the bar rows (``controller.sway_*``):
         c_j·washout(s_j + τ_s ṡ_j) with s the measured bar's offset from its static hang
         (:func:`barlift.controller.tasks.sway_offset`), the lateral and longitudinal parts along
-        e⊥ and e∥; None when off or without a measured bar (dt (s): filter step)."""
-        p = self.p
-        if not any(p.sway_damping) or meas.bar_ends is None:
-            return None
-        so = tk.sway_offset(q, meas.bar_ends, self.geom, f, meas.bar_end_velocities, meas.q_dot)
-        x = so.s.copy()
-        if so.s_dot is not None and p.sway_lead > 0.0:
-            x[[0, 1, 3]] += p.sway_lead * so.s_dot[[0, 1, 3]]
-        x = np.asarray(p.sway_damping, float) * x
-        if p.sway_washout > 0.0:  # high-pass: starts at 0 (the low-pass starts at the first sample)
-            x = x - self.sway_lp.update(x, dt)
-        u = x[0] * so.e_perp + x[1] * so.e_par
-        return np.array([u[0], u[1], x[2], x[3], x[4]])
+        e⊥ and e∥; x (11,) the gain of :func:`_sway_gain` (dt (s): filter step)."""
+        xs = x.tolist()
+        if self.p.sway_washout > 0.0:  # high-pass: starts at 0 (the low-pass starts at the first sample)
+            y = self.sway_lp.update(x[:5], dt).tolist()
+            xs[:5] = [a - b for a, b in zip(xs[:5], y)]
+        x0, x1, x2, x3, x4, ep0, ep1, _, ea0, ea1, _ = xs
+        return np.array([x0 * ep0 + x1 * ea0, x0 * ep1 + x1 * ea1, x2, x3, x4])
 
-    def _navigation(self, t, q, f, bar, pot, xl, bar_yaw, f_fil, rho, dt, sway=None):
+    def _navigation(self, t, q, f, model, pot, xl, bar_yaw, f_fil, rho, dt, sway=None):
+        """Navigation law (19) (:func:`_nav_core`) at t (s) with the measured bar centre xl and yaw;
+        model = (J, X) of :func:`_model` (f and the bar model are views of them)."""
         p = self.p
-        D, refs_uav, g2s, g2s_dot, psi_s, psi_s_dot = self._nav_refs(t)
-        ref, ref_v = D[0], D[1]
-        d_t = ns.d_band_error(f.d, p.d_min + p.d_margin, p.d_max - p.d_margin)
         if f_fil is not None:
             g1_t = ns.weight_error(float(f_fil[0]), float(f_fil[1]), rho, p.k_gamma1[0], p.k_gamma1[1])
         else:
             g1_t = 0.0
         g1_dot_star = self.g1_rate.update(f.gamma1 + g1_t, dt) if p.gamma1_dot_ff == "filtered" else 0.0
-        e = ref - xl
-        g2_t = tk.wrap_pi(g2s - bar_yaw)
-        psi_t = [tk.wrap_2pi(psi_s[0] - q[3]), tk.wrap_2pi(psi_s[1] - q[7])]
-        A = bar.A_l
-        b1 = ns.rhs_avoidance(pot.V, pot.A_V, p.k_v)
-        J2 = np.vstack([f.J_d, f.J_gamma1, bar.J_l[2]])
-        b2 = np.array([
-            p.k_d[0] * math.tanh(p.k_d[1] * d_t),
-            g1_dot_star + g1_t,
-            ref_v[2] + p.k_lz[0] * math.tanh(p.k_lz[1] * e[2]) - A[2],
-        ])
-        J3 = np.vstack([bar.J_l[0], bar.J_l[1], f.J_gamma2])
-        b3 = np.array([
-            ref_v[0] + p.k_lx[0] * math.tanh(p.k_lx[1] * e[0]) - A[0],
-            ref_v[1] + p.k_ly[0] * math.tanh(p.k_ly[1] * e[1]) - A[1],
-            g2s_dot + p.k_gamma2[0] * math.tanh(p.k_gamma2[1] * g2_t),
-        ])
-        b4 = np.array([
-            psi_s_dot[0] + p.k_psi1[0] * math.tanh(p.k_psi1[1] * psi_t[0]),
-            psi_s_dot[1] + p.k_psi2[0] * math.tanh(p.k_psi2[1] * psi_t[1]),
-        ])
-        J1 = pot.J_V[None, :]
-        if p.d_band == "constraint" and d_t != 0.0:
-            J1 = np.vstack([J1, f.J_d])
-            b1 = np.array([b1[0], b2[0]])
-        if sway is not None:  # the γ1 row (weight distribution) does not feed back the bar pitch
-            b2[2] += sway[2]
-            b3 += sway[[0, 1, 3]]
-        tasks = [(J1, b1), (J2, b2), (J3, b3), (tk.J4, b4)]
-        res = ns.navigation_law(tasks, p.projector)
+        D = self.traj.evaluate(t)
+        paper = p.projector == "paper"
+        J, b, contrib, vk, out = _nav_core(
+            D, math.hypot(D[1, 0], D[1, 1]), self._vhat, self._psi_prev, 0.5 * self.d_ref, q, xl, bar_yaw, f.d,
+            *model, pot.J_V, pot.V, pot.A_V, g1_t, g1_dot_star, self._zero5 if sway is None else sway,
+            sway is not None, self._K, p.d_band == "constraint", paper)
+        o = out.tolist()
+        r1 = int(o[28])
+        r2, r3 = r1 + 3, r1 + 6
+        tasks = [(J[:r1], b[:r1]), (J[r1:r2], b[r1:r2]), (J[r2:r3], b[r2:r3]), (J[r3:], b[r3:])]
+        if paper:
+            res = ns.NavResult(out[0:8], contrib, [vk[0], vk[1], vk[2], vk[3]])
+        else:
+            res = ns.navigation_law(tasks, p.projector)
         status = dict(
-            errors=_errors(d=d_t, gamma1=g1_t, z=e[2], x=e[0], y=e[1], gamma2=g2_t, psi1=psi_t[0], psi2=psi_t[1]),
-            reference=[float(x) for x in ref],
-            reference_velocity=[float(x) for x in ref_v],
-            uav_reference=[[float(x) for x in r] for r in refs_uav],
+            errors=_errors(*o[8:16]),
+            reference=D[0].tolist(),
+            reference_velocity=D[1].tolist(),
+            uav_reference=[o[22:25], o[25:28]],
         )
-        return res.v, status, dict(tasks=tasks, nav=res, psi_ref=psi_s, gamma2_ref=g2s)
+        return res.v, status, dict(tasks=tasks, nav=res, psi_ref=o[18:20], gamma2_ref=o[16])
 
     def _swing_damping(self, f, bar, meas: Measurement, dt: float) -> np.ndarray:
         """Anti-sway term (2,) m/s of the landing x-y rows: c·h·(sin α + τ_s cos α·α̇)·e⊥, with
@@ -646,16 +852,16 @@ class FormationController:
             return np.zeros(2)
         a, ad = float(meas.alpha), float(meas.alpha_dot)
         sw = L.swing_damping * bar.h * (math.sin(a) + L.swing_lead * math.cos(a) * ad)
-        sw = sw * np.array([math.sin(f.gamma2), -math.cos(f.gamma2)])
+        sw = np.array([sw * math.sin(f.gamma2), sw * -math.cos(f.gamma2)])
         if L.swing_washout > 0.0:  # high-pass: starts at 0 (the low-pass starts at the first sample)
             sw = sw - self.swing_lp.update(sw, dt)
         return sw
 
     def _landing(self, t, q, f, bar, xl, bar_yaw, bar_pitch, rp, stage, dt, meas, sway=None):
         p, L = self.p, self.L
-        xi_m, xi_m_dot = rp["xi_m"], rp["xi_m_dot"]
-        d_r = float(np.linalg.norm(xl - np.array([xi_m[0], xi_m[1], L.h_r])))
-        zl = float(xl[2])
+        (xmx, xmy), (xmdx, xmdy) = rp["xi_m"].tolist(), rp["xi_m_dot"].tolist()
+        d_r = rp["d_r"]
+        xlx, xly, zl = xl.tolist()
         z_m = max(L.h_r + (zl - L.h_r) / (1.0 + d_r), L.h_r, zl - 1.0)
         z_m_dot = self.zm_rate.update(z_m, dt) if p.zm_dot_ff == "filtered" else 0.0
         if stage == TOUCHDOWN:
@@ -671,34 +877,37 @@ class FormationController:
         else:
             z_ref, z_ref_dot = z_m, z_m_dot
         theta, theta_dot = rp["theta"], rp["theta_dot"]
-        d_t = ns.d_band_error(f.d, p.d_min + p.d_margin, p.d_max - p.d_margin)
-        e = np.array([xi_m[0] - xl[0], xi_m[1] - xl[1], z_ref - zl])
+        d_t = ns.d_band_error(f.d, *self._d_band)
+        e = [xmx - xlx, xmy - xly, z_ref - zl]
         if L.keep_order:  # bar end 1 ahead: the bar yaw (end 1 -> end 2) points backward
             g2_t = tk.wrap_2pi(theta + math.pi - bar_yaw)
         else:
             g2_t = tk.wrap_pi(theta - bar_yaw)
         psi_t = [tk.wrap_2pi(theta - q[3]), tk.wrap_2pi(theta - q[7])]
-        A = bar.A_l
+        Ax, Ay, Az = bar.A_l.tolist()
         sw = self._swing_damping(f, bar, meas, dt)
-        J = np.vstack([f.J_d, f.J_gamma1, bar.J_l[2], bar.J_l[0], bar.J_l[1], f.J_gamma2, tk.J_PSI1, tk.J_PSI2])
-        b = np.array([
+        sw0, sw1 = sw.tolist()
+        J = _stack_tasks(0, self._zero8, f.J_d, f.J_gamma1, f.J_gamma2, bar.J_l)
+        b = [
             p.k_d[0] * math.tanh(p.k_d[1] * d_t),
             L.k_gamma1[0] * math.tanh(-L.k_gamma1[1] * bar_pitch),
-            z_ref_dot + p.k_lz[0] * math.tanh(p.k_lz[1] * e[2]) - A[2],
-            xi_m_dot[0] + p.k_lx[0] * math.tanh(p.k_lx[1] * e[0]) - A[0] + sw[0],
-            xi_m_dot[1] + p.k_ly[0] * math.tanh(p.k_ly[1] * e[1]) - A[1] + sw[1],
+            z_ref_dot + p.k_lz[0] * math.tanh(p.k_lz[1] * e[2]) - Az,
+            xmdx + p.k_lx[0] * math.tanh(p.k_lx[1] * e[0]) - Ax + sw0,
+            xmdy + p.k_ly[0] * math.tanh(p.k_ly[1] * e[1]) - Ay + sw1,
             theta_dot + p.k_gamma2[0] * math.tanh(p.k_gamma2[1] * g2_t),
             theta_dot + p.k_psi1[0] * math.tanh(p.k_psi1[1] * psi_t[0]),
             theta_dot + p.k_psi2[0] * math.tanh(p.k_psi2[1] * psi_t[1]),
-        ])
-        if sway is not None:
-            b[[3, 4, 2, 5, 1]] += sway
+        ]
+        if sway is not None:  # [x, y, z, γ2, γ1] -> rows 3, 4, 2, 5, 1
+            for row, s in zip((3, 4, 2, 5, 1), sway.tolist()):
+                b[row] += s
+        b = np.array(b)
         v, _ = ns.landing_law(J, b, None, None)
-        ref = [float(xi_m[0]), float(xi_m[1]), float(z_ref)]
+        ref = [xmx, xmy, float(z_ref)]
         status = dict(
             errors=_errors(d=d_t, gamma1=-bar_pitch, z=e[2], x=e[0], y=e[1], gamma2=g2_t, psi1=psi_t[0], psi2=psi_t[1]),
             reference=ref,
-            reference_velocity=[float(xi_m_dot[0]), float(xi_m_dot[1]), float(z_ref_dot)],
+            reference_velocity=[xmdx, xmdy, float(z_ref_dot)],
         )
         return v, status, dict(J_landing=J, b_landing=b, z_m=z_m, d_r=d_r, swing_damping=sw)
 
@@ -712,12 +921,11 @@ class FormationController:
         xi_m, xi_m_dot = rp["xi_m"], rp["xi_m_dot"]
         theta, theta_dot = rp["theta"], rp["theta_dot"]
         gm_dot = float(rb.J_gamma_m @ meas.qm_dot) if meas.qm_dot is not None else 0.0
-        d_t = ns.d_band_error(f.d, p.d_min + p.d_margin, p.d_max - p.d_margin)
+        d_t = ns.d_band_error(f.d, *self._d_band)
         e = np.array([xi_m[0] - mid[0], xi_m[1] - mid[1], self._hold["z"] - mid[2]])
         g_t = tk.wrap_2pi(rb.gamma_m - f.gamma2) if L.keep_order else tk.wrap_pi(rb.gamma_m - f.gamma2)
         psi_t = [tk.wrap_2pi(theta - q[3]), tk.wrap_2pi(theta - q[7])]
-        Jm = 0.5 * tk.SUM_POS
-        J = np.vstack([f.J_d, f.J_gamma1, Jm[2], Jm[0], Jm[1], f.J_gamma2, tk.J_PSI1, tk.J_PSI2])
+        J = _stack_tasks(0, self._zero8, f.J_d, f.J_gamma1, f.J_gamma2, self._J_mid)
         b = np.array([
             p.k_d[0] * math.tanh(p.k_d[1] * d_t),
             L.k_gamma1[0] * math.tanh(L.k_gamma1[1] * (self._hold["gamma1"] - f.gamma1)),

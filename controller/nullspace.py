@@ -37,7 +37,7 @@ from typing import Literal
 import numpy as np
 from numba import njit
 
-from barlift.controller.tasks import wrap_2pi, wrap_pi
+from barlift.controller.tasks import nb_wrap_2pi, nb_wrap_pi
 
 #: relative singular-value cut-off of the pseudo-inverses
 RCOND = 1e-9
@@ -84,17 +84,32 @@ def _as1d(b) -> np.ndarray:
 def _paper(J, b, rows):
     """(19) with the paper's projectors: the tasks' rows stacked in J (Σm_k, n) and b (Σm_k,),
     task k in rows[k]:rows[k + 1]. Returns contributions (K, n) P_k v_k, P_k = N_1 … N_{k−1},
-    and the task velocities v_k = J_k⁺ b_k (K, n)."""
+    the task velocities v_k = J_k⁺ b_k (K, n) and v_c = Σ_k P_k v_k (n,)."""
     K, n = rows.size - 1, J.shape[1]
     contrib = np.empty((K, n))
     vk = np.empty((K, n))
     P = np.eye(n)
     for k in range(K):
-        Jp, N = _pinv_null(np.ascontiguousarray(J[rows[k]:rows[k + 1]]))
-        vk[k] = Jp @ np.ascontiguousarray(b[rows[k]:rows[k + 1]])
-        contrib[k] = P @ vk[k]
-        P = P @ N
-    return contrib, vk
+        Jk = np.ascontiguousarray(J[rows[k]:rows[k + 1]])
+        bk = np.ascontiguousarray(b[rows[k]:rows[k + 1]])
+        if k < K - 1:
+            Jp, N = _pinv_null(Jk)
+            vk[k] = Jp @ bk
+            contrib[k] = P @ vk[k]
+            P = P @ N
+        else:  # the last task's projector N_K is not needed
+            vk[k] = _pinv(Jk) @ bk
+            contrib[k] = P @ vk[k]
+    v = np.zeros(n)  # numpy's order of contrib.sum(axis=0)
+    for k in range(K):
+        v += contrib[k]
+    return contrib, vk, v
+
+
+@njit(cache=True)
+def _solve_block(J, b):
+    """J⁺ b (guarded pseudo-inverse)."""
+    return _pinv(J) @ b
 
 
 def pinv(J: np.ndarray) -> np.ndarray:
@@ -139,8 +154,7 @@ def navigation_law(
     if projector == "paper":  # one compiled call: one pseudo-inverse per task serves v_k and N_k
         Js = [_as2d(J) for J, _ in tasks]
         rows = np.cumsum([0] + [J.shape[0] for J in Js])
-        contrib, vk = _paper(np.vstack(Js), np.concatenate([_as1d(b) for _, b in tasks]), rows)
-        return NavResult(contrib.sum(axis=0), contrib, list(vk))
+        return paper_law(np.vstack(Js), np.concatenate([_as1d(b) for _, b in tasks]), rows)
     n = np.atleast_2d(tasks[0][0]).shape[1]
     vk = [pinv(J) @ np.atleast_1d(b) for J, b in tasks]
     if projector == "successive":
@@ -170,9 +184,17 @@ def navigation_law(
     return NavResult(contrib.sum(axis=0), contrib, vk)
 
 
+def paper_law(J: np.ndarray, b: np.ndarray, rows: np.ndarray) -> NavResult:
+    """(19) with the paper's projectors (:func:`navigation_law`, ``projector="paper"``) on tasks
+    already stacked: J (Σm_k, 8) float64 C-contiguous, b (Σm_k,), task k in rows
+    rows[k]:rows[k + 1] (int64, K + 1 entries). Returns :class:`NavResult`."""
+    contrib, vk, v = _paper(J, b, rows)
+    return NavResult(v, contrib, list(vk))
+
+
 def solve_block(J: np.ndarray, b: np.ndarray) -> np.ndarray:
     """J⁺ b for one square block of J_λ (guarded pseudo-inverse)."""
-    return pinv(J) @ np.asarray(b, float)
+    return _solve_block(_as2d(J), _as1d(b))
 
 
 def landing_law(J_uav: np.ndarray, b_uav: np.ndarray, J_rob: np.ndarray | None, b_rob: np.ndarray | None):
@@ -209,6 +231,11 @@ def weight_error(f1: float, f2: float, rho: float, k1: float, k2: float) -> floa
     return k1 * math.tanh(k2 * (f1 / rho - f2 / (1.0 - rho)))
 
 
+#: :func:`rhs_avoidance` and :func:`d_band_error` compiled for the kernels (the same source)
+nb_rhs_avoidance = njit(cache=True)(rhs_avoidance)
+nb_d_band_error = njit(cache=True)(d_band_error)
+
+
 def robot_rhs(
     v_star: np.ndarray,
     xi_m_star: np.ndarray,
@@ -228,9 +255,28 @@ def robot_rhs(
     γ̇_ref + k_γm1 tanh(k_γm2 (γ_ref − γ_m))], the angle error wrapped modulo π (γ_ref = γ2 in
     landing, option 1 of the paper); ``wrap="2pi"`` wraps it modulo 2π instead (keeps robot j
     under bar end j)."""
+    v = np.ascontiguousarray(v_star, dtype=np.float64)
+    th = robot_tanh(K_m2, xi_m_star, xi_m)
+    return _robot_rhs(v, th, float(dm), float(bar_length), float(gamma_ref), float(gamma_ref_dot),
+                      float(gamma_m), float(K_m1), float(k_dm[0]), float(k_dm[1]), float(k_gm[0]), float(k_gm[1]),
+                      wrap == "2pi")[0]
+
+
+def robot_tanh(K_m2: float, xi_m_star: np.ndarray, xi_m: np.ndarray) -> np.ndarray:
+    """tanh(K_m2 (ξ_m*(s) − ξ_m)) (2,) of :func:`robot_rhs`, with numpy's tanh (as :func:`sat`;
+    its SIMD tanh differs from the C library's in the last bit)."""
+    return np.tanh(K_m2 * (np.asarray(xi_m_star, dtype=np.float64) - np.asarray(xi_m, dtype=np.float64)))
+
+
+@njit(cache=True)
+def _robot_rhs(v_star, th, dm, bar_length, gamma_ref, gamma_ref_dot, gamma_m, K_m1, k_dm1, k_dm2, k_gm1, k_gm2,
+               wrap_2):
+    """:func:`robot_rhs`, compiled, from th = :func:`robot_tanh`: (b_m (4,), the wrapped angle
+    error γ_ref − γ_m)."""
+    e = nb_wrap_2pi(gamma_ref - gamma_m) if wrap_2 else nb_wrap_pi(gamma_ref - gamma_m)
     b = np.empty(4)
-    b[0:2] = np.asarray(v_star, float) + sat(K_m1, K_m2, np.asarray(xi_m_star, float) - np.asarray(xi_m, float))
-    b[2] = k_dm[0] * math.tanh(k_dm[1] * (bar_length - dm))
-    e = wrap_pi(gamma_ref - gamma_m) if wrap == "pi" else wrap_2pi(gamma_ref - gamma_m)
-    b[3] = gamma_ref_dot + k_gm[0] * math.tanh(k_gm[1] * e)
-    return b
+    b[0] = v_star[0] + K_m1 * th[0]
+    b[1] = v_star[1] + K_m1 * th[1]
+    b[2] = k_dm1 * math.tanh(k_dm2 * (bar_length - dm))
+    b[3] = gamma_ref_dot + k_gm1 * math.tanh(k_gm2 * e)
+    return b, e

@@ -35,6 +35,7 @@ from typing import Annotated, Literal
 import msgspec
 import numpy as np
 from msgspec import Meta
+from numba import njit
 
 Vec2 = Annotated[list[float], Meta(min_length=2, max_length=2, description="2-vector, world x-y")]
 Vec3 = Annotated[list[float], Meta(min_length=3, max_length=3, description="3-vector, world ENU")]
@@ -427,24 +428,35 @@ class BarTrajectory:
 
     def evaluate(self, t: float) -> np.ndarray:
         """Input t (s). Returns D (4, 3): rows ξ_ℓ*, ξ̇_ℓ*, ξ̈_ℓ*, ξ⃛_ℓ* (m, m/s, m/s², m/s³), world."""
-        out = np.zeros((4, 3))
         if self._expr is not None:
+            out = np.zeros((4, 3))
             for k, e in enumerate(self._expr):
                 out[:, k] = e.jet(t, 3).derivatives()
             return out
-        out[0] = self._lin0 + self._lin1 * t
-        out[1] = self._lin1
-        if self._A.size:
-            arg = self._w * t + self._ph
-            s, c = np.sin(arg), np.cos(arg)
-            Aw = self._A * self._w
-            for row, vals in ((0, self._A * s), (1, Aw * c), (2, -Aw * self._w * s), (3, -Aw * self._w**2 * c)):
-                np.add.at(out[row], self._ax, vals)
-        return out
+        return _sinusoids(float(t), self._lin0, self._lin1, self._ax, self._A, self._w, self._ph)
 
     def position(self, t: float) -> np.ndarray:
         """ξ_ℓ*(t), (3,) m."""
         return self.evaluate(t)[0]
+
+
+@njit(cache=True)
+def _sinusoids(t, lin0, lin1, ax, A, w, ph):
+    """D (4, 3) of c + D t/T + Σ_i A_i sin(ω_i t + φ_i) ê_ax(i) (:meth:`BarTrajectory.evaluate`)."""
+    out = np.zeros((4, 3))
+    for k in range(3):
+        out[0, k] = lin0[k] + lin1[k] * t
+        out[1, k] = lin1[k]
+    for i in range(A.size):
+        arg = w[i] * t + ph[i]
+        s, c = math.sin(arg), math.cos(arg)
+        Aw = A[i] * w[i]
+        k = ax[i]
+        out[0, k] += A[i] * s
+        out[1, k] += Aw * c
+        out[2, k] += -Aw * w[i] * s
+        out[3, k] += -Aw * (w[i] * w[i]) * c
+    return out
 
 
 # ---------------------------------------------------------------------------------------------
@@ -496,7 +508,10 @@ class PlanarPath:
         self.params = p
         self.speed = p.speed
         self._c = np.array(p.center, float)
+        self._cxy = tuple(self._c.tolist())
         self._dir = 1.0 if p.direction == "ccw" else -1.0
+        #: (R, direction, start angle, centre x, centre y) of the circle kind (:func:`_circle`)
+        self._circle = (float(p.radius), self._dir, float(p.start_angle), *self._cxy)
         self._u = np.array([math.cos(p.heading), math.sin(p.heading)])
         self._ex = None
         if p.kind == "expr":
@@ -507,10 +522,7 @@ class PlanarPath:
         """Input s. Returns D (3, 2): rows ξ_m*(s), ξ_m*'(s), ξ_m*''(s) (m, m per unit s, ...)."""
         p = self.params
         if p.kind == "circle":
-            R, d = p.radius, self._dir
-            phi = p.start_angle + d * s / R
-            c, sn = math.cos(phi), math.sin(phi)
-            return np.array([[self._c[0] + R * c, self._c[1] + R * sn], [-d * sn, d * c], [-c / R, -sn / R]])
+            return _circle(float(s), *self._circle)
         if p.kind == "line":
             start = np.array(p.start, float)
             return np.array([start + s * self._u, self._u, [0.0, 0.0]])
@@ -530,9 +542,7 @@ class PlanarPath:
 
     def dtheta_ds(self, s: float) -> float:
         """dθ*/ds = (x'y'' − y'x'')/(x'² + y'²) (the signed curvature κ when s is the arc length)."""
-        _, d1, d2 = self.derivatives(s)
-        n2 = d1 @ d1
-        return float((d1[0] * d2[1] - d1[1] * d2[0]) / n2) if n2 > 0 else 0.0
+        return _dtheta_ds(self.derivatives(s))
 
     def closest(self, xi: np.ndarray, s_guess: float | None = None) -> float:
         """Closest-point parameter s = argmin ‖xi − ξ_m*(s)‖ (xi (2,) m), tracked from the last
@@ -542,8 +552,8 @@ class PlanarPath:
         s0 = self._s if s_guess is None else s_guess
         if p.kind == "circle":
             R, d = p.radius, self._dir
-            rel = xi - self._c
-            phi = math.atan2(rel[1], rel[0])
+            (x, y), (cx, cy) = xi.tolist(), self._cxy
+            phi = math.atan2(y - cy, x - cx)
             s = d * R * (phi - p.start_angle)
             period = 2 * math.pi * R
             ref = 0.0 if s0 is None else s0
@@ -574,12 +584,67 @@ class PlanarPath:
 
     def s_rate(self, s: float, xi: np.ndarray, xi_dot: np.ndarray) -> float:
         """ṡ = ξ̇_m·ξ*' / (‖ξ*'‖² − (ξ_m − ξ*)·ξ*'') at the closest point s (xi, xi_dot (2,))."""
-        P, d1, d2 = self.derivatives(s)
-        den = d1 @ d1 - (np.asarray(xi, float) - P) @ d2
-        if den < 0.1 * (d1 @ d1):  # near the evolute: the closest point is ill-defined
-            den = d1 @ d1
-        return float(np.asarray(xi_dot, float) @ d1 / den) if den > 0 else 0.0
+        return _path_rates(self.derivatives(s), np.ascontiguousarray(xi, dtype=np.float64),
+                           np.ascontiguousarray(xi_dot, dtype=np.float64))[0]
+
+    def track(self, xi: np.ndarray, xi_dot: np.ndarray) -> tuple[float, float, np.ndarray, float]:
+        """:meth:`closest`, :meth:`s_rate`, :meth:`derivatives` and :meth:`dtheta_ds` at once:
+        (s, ṡ, D (3, 2) at s, dθ*/ds) for the robots' midpoint xi and its velocity xi_dot (2,)."""
+        s = self.closest(xi)
+        xi, xi_dot = np.ascontiguousarray(xi, dtype=np.float64), np.ascontiguousarray(xi_dot, dtype=np.float64)
+        if self.params.kind == "circle":
+            D, s_dot, dtheta = _circle_track(float(s), *self._circle, xi, xi_dot)
+        else:
+            D = self.derivatives(s)
+            s_dot, dtheta = _path_rates(D, xi, xi_dot)
+        return s, s_dot, D, dtheta
 
     def reset(self, s: float | None = None) -> None:
         """Forget (or set) the tracked closest point."""
         self._s = s
+
+
+@njit(cache=True)
+def _s_rate(D, xi, xi_dot):
+    """ṡ of :meth:`PlanarPath.s_rate` from D (3, 2) = [ξ*, ξ*', ξ*''] at s."""
+    P, d1, d2 = D[0], D[1], D[2]
+    n2 = d1 @ d1
+    den = n2 - (xi - P) @ d2
+    if den < 0.1 * n2:  # near the evolute: the closest point is ill-defined
+        den = n2
+    return xi_dot @ d1 / den if den > 0 else 0.0
+
+
+@njit(cache=True)
+def _dtheta_ds(D):
+    """dθ*/ds of :meth:`PlanarPath.dtheta_ds` from D (3, 2) = [ξ*, ξ*', ξ*''] at s."""
+    d1, d2 = D[1], D[2]
+    n2 = d1 @ d1
+    return (d1[0] * d2[1] - d1[1] * d2[0]) / n2 if n2 > 0 else 0.0
+
+
+@njit(cache=True)
+def _path_rates(D, xi, xi_dot):
+    """(ṡ, dθ*/ds) of :meth:`PlanarPath.s_rate` and :meth:`PlanarPath.dtheta_ds` from D (3, 2)."""
+    return _s_rate(D, xi, xi_dot), _dtheta_ds(D)
+
+
+@njit(cache=True)
+def _circle(s, R, d, start, cx, cy):
+    """D (3, 2) = [ξ_m*(s), ξ_m*'(s), ξ_m*''(s)] of the circle kind (:meth:`PlanarPath.derivatives`):
+    centre (cx, cy), radius R, direction d (+1 ccw), start angle; s = arc length."""
+    phi = start + d * s / R
+    c, sn = math.cos(phi), math.sin(phi)
+    D = np.empty((3, 2))
+    D[0, 0], D[0, 1] = cx + R * c, cy + R * sn
+    D[1, 0], D[1, 1] = -d * sn, d * c
+    D[2, 0], D[2, 1] = -c / R, -sn / R
+    return D
+
+
+@njit(cache=True)
+def _circle_track(s, R, d, start, cx, cy, xi, xi_dot):
+    """(D, ṡ, dθ*/ds) of :meth:`PlanarPath.track` for the circle kind (:func:`_circle`, :func:`_path_rates`)."""
+    D = _circle(s, R, d, start, cx, cy)
+    s_dot, dtheta = _path_rates(D, xi, xi_dot)
+    return D, s_dot, dtheta

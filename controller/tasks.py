@@ -34,6 +34,7 @@ pendular angle α of the bar and the obstacle states. Every Jacobian printed in 
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Literal
@@ -57,16 +58,20 @@ J4 = np.vstack([J_PSI1, J_PSI2])
 EPS_DIST = 1e-6
 
 
-@njit(cache=True)
 def wrap_2pi(a: float) -> float:
     """Angle wrapped to (−π, π] (yaw errors, NOTES §1)."""
     return math.pi - (math.pi - a) % (2.0 * math.pi)
 
 
-@njit(cache=True)
 def wrap_pi(a: float) -> float:
     """Line-angle error wrapped modulo π to (−π/2, π/2] (γ2, γ_m errors, NOTES §1)."""
     return 0.5 * math.pi - (0.5 * math.pi - a) % math.pi
+
+
+#: :func:`wrap_2pi`, :func:`wrap_pi` compiled for the kernels (the same source; numba's float
+#: modulo is Python's, so both give the same bits)
+nb_wrap_2pi = njit(cache=True)(wrap_2pi)
+nb_wrap_pi = njit(cache=True)(wrap_pi)
 
 
 @dataclass(frozen=True)
@@ -94,21 +99,33 @@ class Formation:
 
 def formation(q: np.ndarray) -> Formation:
     """d (m), γ1, γ2 (rad) and J_d, J_γ1, J_γ2 ((8,) each) at q (8,)."""
+    d, gamma1, gamma2, J = _formation(np.ascontiguousarray(q, dtype=np.float64))
+    return Formation(d, gamma1, gamma2, J[0], J[1], J[2])
+
+
+@njit(cache=True)
+def _formation(q):
+    """:func:`formation`, compiled: (d, γ1, γ2, J (3, 8) = [J_d; J_γ1; J_γ2])."""
     dx, dy, dz = q[0] - q[4], q[1] - q[5], q[2] - q[6]  # ξ1 − ξ2
     d = math.sqrt(dx * dx + dy * dy + dz * dz)
     d = max(d, EPS_DIST)
     rho2 = max(dx * dx + dy * dy, EPS_DIST**2)
     rho = math.sqrt(rho2)
-    J_d = np.array([dx, dy, dz, 0.0, -dx, -dy, -dz, 0.0]) / d
+    J = np.zeros((3, 8))
+    # J_d = [ξ1 − ξ2, 0, ξ2 − ξ1, 0]/d
+    J[0, 0], J[0, 1], J[0, 2] = dx / d, dy / d, dz / d
+    J[0, 4], J[0, 5], J[0, 6] = -dx / d, -dy / d, -dz / d
     # γ1 = asin((z2 − z1)/d); J_γ1 = (1/ρ)[0 0 −1 0 | 0 0 1 0] + ((z1 − z2)/(dρ)) J_d (NOTES §2.1)
     gamma1 = math.asin(max(-1.0, min(1.0, -dz / d)))
-    J_g1 = (dz / (d * rho)) * J_d
-    J_g1[2] -= 1.0 / rho
-    J_g1[6] += 1.0 / rho
+    c = dz / (d * rho)
+    for j in range(8):
+        J[1, j] = c * J[0, j]
+    J[1, 2] -= 1.0 / rho
+    J[1, 6] += 1.0 / rho
     # γ2 = atan2(y2 − y1, x2 − x1); J_γ2 = (1/ρ²)[y2−y1, x1−x2, 0, 0 | y1−y2, x2−x1, 0, 0]
     gamma2 = math.atan2(-dy, -dx)
-    J_g2 = np.array([-dy, dx, 0.0, 0.0, dy, -dx, 0.0, 0.0]) / rho2
-    return Formation(d, gamma1, gamma2, J_d, J_g1, J_g2)
+    J[2, 0], J[2, 1], J[2, 4], J[2, 5] = -dy / rho2, dx / rho2, dy / rho2, -dx / rho2
+    return d, gamma1, gamma2, J
 
 
 @dataclass
@@ -180,6 +197,37 @@ def _bar_model(q, alpha, alpha_dot, lB, lC, attach_offset, lam, exact, d, gamma2
     return xi_l1, xi_l2, xi_l, J_l1, J_l2, J_l, A_l, h
 
 
+def formation_bar(
+    q: np.ndarray,
+    alpha: float,
+    alpha_dot: float,
+    geom: Geometry,
+    jacobian: Literal["exact", "printed"] = "exact",
+) -> tuple[Formation, BarModel]:
+    """:func:`formation` and :func:`bar_model` at q in one compiled call (same inputs and
+    results; the per-step path of the controller)."""
+    if jacobian not in ("exact", "printed"):
+        raise ValueError(f"controller.jacobian: expected 'exact' or 'printed', got {jacobian!r}")
+    d, g1, g2, Jf, X, Jb, h = _formation_bar(
+        np.ascontiguousarray(q, dtype=np.float64), float(alpha), float(alpha_dot), float(geom.bar_length),
+        float(geom.cable_length), float(geom.attach_offset), float(geom.lam), jacobian == "exact")
+    return Formation(d, g1, g2, Jf[0], Jf[1], Jf[2]), BarModel(X[0], X[1], X[2], Jb[0], Jb[1], Jb[2], X[3], h)
+
+
+@njit(cache=True)
+def _formation_bar(q, alpha, alpha_dot, lB, lC, attach_offset, lam, exact):
+    """:func:`formation_bar`, compiled: (d, γ1, γ2, [J_d; J_γ1; J_γ2] (3, 8),
+    [ξ_ℓ1; ξ_ℓ2; ξ_ℓ; A_ℓ] (4, 3), [J_ℓ1, J_ℓ2, J_ℓ] (3, 3, 8), h)."""
+    d, g1, g2, Jf = _formation(q)
+    xi_l1, xi_l2, xi_l, J_l1, J_l2, J_l, A_l, h = _bar_model(
+        q, alpha, alpha_dot, lB, lC, attach_offset, lam, exact, d, g2, Jf[0], Jf[2])
+    X = np.empty((4, 3))
+    X[0], X[1], X[2], X[3] = xi_l1, xi_l2, xi_l, A_l
+    Jb = np.empty((3, 3, 8))
+    Jb[0], Jb[1], Jb[2] = J_l1, J_l2, J_l
+    return d, g1, g2, Jf, X, Jb, h
+
+
 @dataclass(frozen=True)
 class FieldParams:
     """Potential-field parameters (eq. (8)): exponent n (even), a = (a_x, a_y, a_z), ς, k_V."""
@@ -211,26 +259,186 @@ def potential(
     """V, J_V, A_V of eqs. (8)–(9) at q (8,) with the bar model ``bar`` (from the same q, α, α̇).
 
     obstacles (N, 3) m and obstacle_velocities (N, 3) m/s, world ENU (None or N = 0: V = 0).
+    Compiled in two parts around numpy's exp (its SIMD exp is what the sums use, to the bit).
     """
-    xi_c = (q[0:3] + q[4:7] + bar.xi_l) / 3.0
+    P = obstacle_points(obstacles)
+    xi_c, r, expo, far = _potential_offsets(np.ascontiguousarray(q, dtype=np.float64),
+                                            np.ascontiguousarray(bar.xi_l, dtype=np.float64), P,
+                                            _field_scales(field.a), field.n, potential_cutoff(field))
+    return potential_field(xi_c, r, expo, far, obstacle_velocities, bar, field)
+
+
+def obstacle_points(obstacles: np.ndarray | None) -> np.ndarray:
+    """Obstacle positions as a C-contiguous float (N, 3) array (N = 0 for None)."""
+    return _NO_POINTS if obstacles is None or len(obstacles) == 0 else _points(obstacles)
+
+
+def potential_cutoff(field: FieldParams) -> float:
+    """Exponent below which exp() is below ς with a margin far beyond rounding (ln ς − 1e-6)."""
+    return math.log(field.varsigma) - 1e-6
+
+
+def potential_field(
+    xi_c: np.ndarray,
+    r: np.ndarray,
+    expo: np.ndarray,
+    far: bool,
+    obstacle_velocities: np.ndarray | None,
+    bar: BarModel,
+    field: FieldParams,
+) -> Potential:
+    """:func:`potential` from the offsets of its compiled first part ``_potential_offsets``: ξ_c
+    (3,), r = ξ_c − ξ_o (N, 3), the exponents (N,) and ``far`` (every exponent below
+    :func:`potential_cutoff`: all V_i are cut to 0 — the result the full evaluation gives); else
+    V_i = exp(exponent) with numpy's exp (its SIMD exp, to the bit) and the compiled second part."""
+    N = r.shape[0]
+    if far:
+        return Potential(0.0, np.zeros(8), 0.0, np.zeros(N), xi_c)
+    Vo = np.zeros((N, 3)) if obstacle_velocities is None else _points(obstacle_velocities)
+    Vi = np.exp(expo)
+    V, J_V, A_V = _potential_field(Vi, r, Vo, _field_scales(field.a), field.n, float(field.varsigma),
+                                   np.ascontiguousarray(bar.J_l, dtype=np.float64),
+                                   np.ascontiguousarray(bar.A_l, dtype=np.float64))
+    return Potential(V, J_V, A_V, Vi, xi_c)
+
+
+_NO_POINTS = np.zeros((0, 3))
+
+
+def _points(x) -> np.ndarray:
+    """x as a C-contiguous float (N, 3) array."""
+    x = np.ascontiguousarray(x, dtype=np.float64)
+    return x if x.ndim == 2 and x.shape[1] == 3 else x.reshape(-1, 3)
+
+
+@functools.lru_cache(maxsize=16)
+def _field_scales(a: tuple[float, float, float]) -> np.ndarray:
+    """(a_x, a_y, a_z) as a read-only array (cached per field)."""
+    arr = np.array(a, dtype=np.float64)
+    arr.flags.writeable = False
+    return arr
+
+
+@njit(cache=True)
+def _centre(q, xi_l):
+    """Formation centre ξ_c = (ξ1 + ξ2 + ξ_ℓ)/3 (3,)."""
+    xi_c = np.empty(3)
+    for k in range(3):
+        xi_c[k] = (q[k] + q[4 + k] + xi_l[k]) / 3.0
+    return xi_c
+
+
+@njit(cache=True)
+def _npow(x, k):
+    """x**k for an integer k ≥ 1 as numpy computes it (k = 1: x, k = 2: x·x; otherwise pow, which
+    may differ from numpy's SIMD pow in the last bit)."""
+    if k == 1:
+        return x
+    if k == 2:
+        return x * x
+    return x ** float(k)
+
+
+@njit(cache=True)
+def _np_sum(x):
+    """Σ x of a contiguous 1-D array in numpy's order: pairwise, blocks of ≤ 128 summed with 8
+    accumulators, longer runs split in halves (a multiple of 8 first); iterative post-order walk
+    of that split tree (compiled recursion does not cache)."""
+    n = x.size
+    if n <= 128:
+        return 0.0 + _sum_block(x, 0, n)
+    st_i = np.empty(64, np.int64)
+    st_n = np.empty(64, np.int64)
+    st_s = np.zeros(64, np.int64)
+    vals = np.empty(64)
+    sp, nv = 0, 0
+    st_i[0], st_n[0] = 0, n
+    while sp >= 0:
+        i0, m = st_i[sp], st_n[sp]
+        if m <= 128:
+            vals[nv] = _sum_block(x, i0, m)
+            nv += 1
+            sp -= 1
+            continue
+        m2 = m // 2
+        m2 -= m2 % 8
+        if st_s[sp] == 0:  # left half
+            st_s[sp] = 1
+            sp += 1
+            st_i[sp], st_n[sp], st_s[sp] = i0, m2, 0
+        elif st_s[sp] == 1:  # right half
+            st_s[sp] = 2
+            sp += 1
+            st_i[sp], st_n[sp], st_s[sp] = i0 + m2, m - m2, 0
+        else:  # left + right
+            nv -= 1
+            vals[nv - 1] = vals[nv - 1] + vals[nv]
+            sp -= 1
+    return 0.0 + vals[0]
+
+
+@njit(cache=True)
+def _sum_block(x, i0, n):
+    """numpy's pairwise sum of x[i0:i0 + n], n ≤ 128."""
+    if n < 8:
+        res = 0.0
+        for i in range(i0, i0 + n):
+            res += x[i]
+        return res
+    r = x[i0:i0 + 8].copy()
+    i = 8
+    while i < n - (n % 8):
+        for j in range(8):
+            r[j] += x[i0 + i + j]
+        i += 8
+    res = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]))
+    while i < n:
+        res += x[i0 + i]
+        i += 1
+    return res
+
+
+@njit(cache=True)
+def _potential_offsets(q, xi_l, P, a, n, expo_far):
+    """ξ_c (3,), r = ξ_c − ξ_o (N, 3), the exponents −Σ_k r_k^n / a_k (N,) of eq. (8) and
+    whether every exponent is below ``expo_far`` (ln ς minus a margin: no V_i survives the cut)."""
+    xi_c = _centre(q, xi_l)
+    N = P.shape[0]
+    r = np.empty((N, 3))
+    expo = np.empty(N)
+    far = True
+    for i in range(N):
+        acc = 0.0
+        for k in range(3):
+            r[i, k] = xi_c[k] - P[i, k]
+            acc += _npow(r[i, k], n) / a[k]
+        expo[i] = -acc
+        far = far and expo[i] < expo_far
+    return xi_c, r, expo, far
+
+
+@njit(cache=True)
+def _potential_field(Vi, r, Vo, a, n, varsigma, J_l, A_l):
+    """V, J_V (8,), A_V of eqs. (8)–(9) from V_i = exp(expo) (N,), cut to 0 below ς in place."""
+    N = Vi.size
+    for i in range(N):
+        if Vi[i] < varsigma:
+            Vi[i] = 0.0
     J_V = np.zeros(8)
-    if obstacles is None or len(obstacles) == 0:
-        return Potential(0.0, J_V, 0.0, np.zeros(0), xi_c)
-    P = np.asarray(obstacles, float).reshape(-1, 3)
-    Vo = np.zeros_like(P) if obstacle_velocities is None else np.asarray(obstacle_velocities, float).reshape(-1, 3)
-    a = np.asarray(field.a, float)
-    n = field.n
-    r = xi_c - P  # (N, 3)
-    Vi = np.exp(-((r**n) / a).sum(axis=1))
-    Vi[Vi < field.varsigma] = 0.0
     if not Vi.any():
-        return Potential(0.0, J_V, 0.0, Vi, xi_c)
-    ai = n * Vi[:, None] * r ** (n - 1) / a  # (N, 3)
-    asum = ai.sum(axis=0)
-    J_c = (bar.J_l + SUM_POS) / 3.0
-    J_V = -asum @ J_c
-    A_V = float((ai * Vo).sum() - asum @ bar.A_l / 3.0)
-    return Potential(float(Vi.sum()), J_V, A_V, Vi, xi_c)
+        return 0.0, J_V, 0.0
+    ai = np.empty((N, 3))
+    asum = np.zeros(3)
+    aV = np.empty((N, 3))
+    for i in range(N):
+        for k in range(3):
+            ai[i, k] = n * Vi[i] * _npow(r[i, k], n - 1) / a[k]
+            asum[k] += ai[i, k]
+            aV[i, k] = ai[i, k] * Vo[i, k]
+    J_c = (J_l + SUM_POS) / 3.0
+    J_V = (-asum) @ J_c
+    A_V = _np_sum(aV.ravel()) - (asum @ A_l) / 3.0
+    return _np_sum(Vi), J_V, A_V
 
 
 @dataclass
@@ -250,12 +458,34 @@ J_M = 0.5 * np.hstack([np.eye(2), np.eye(2)])
 
 def robots(qm: np.ndarray) -> Robots:
     """Midpoint, distance, relative orientation and their Jacobians at q_m (4,) m."""
+    return robots_with_rate(qm, None)[0]
+
+
+def robots_with_rate(qm: np.ndarray, qm_dot: np.ndarray | None) -> tuple[Robots, np.ndarray]:
+    """:func:`robots` at q_m (4,) m and the midpoint velocity ξ̇_m = J_m q̇_m (2,) m/s (zeros
+    without qm_dot (4,) m/s), in one compiled call."""
+    rate = qm_dot is not None
+    out, dm, gm = _robots(np.ascontiguousarray(qm, dtype=np.float64),
+                          np.ascontiguousarray(qm_dot, dtype=np.float64) if rate else _ZERO4, rate)
+    return Robots(out[0:2], dm, gm, J_M, out[2:6], out[6:10]), out[10:12]
+
+
+_ZERO4 = np.zeros(4)
+
+
+@njit(cache=True)
+def _robots(qm, qm_dot, rate):
+    """:func:`robots_with_rate`, compiled: ([ξ_m (2), J_dm (4), J_γm (4), ξ̇_m (2)], d_m, γ_m)."""
     dx, dy = qm[0] - qm[2], qm[1] - qm[3]  # ξ_m1 − ξ_m2
     d2 = max(dx * dx + dy * dy, EPS_DIST**2)
     dm = math.sqrt(d2)
-    J_dm = np.array([dx, dy, -dx, -dy]) / dm
-    J_gm = np.array([-dy, dx, dy, -dx]) / d2
-    return Robots(0.5 * (qm[0:2] + qm[2:4]), dm, math.atan2(-dy, -dx), J_M, J_dm, J_gm)
+    out = np.zeros(12)
+    out[0], out[1] = 0.5 * (qm[0] + qm[2]), 0.5 * (qm[1] + qm[3])
+    out[2], out[3], out[4], out[5] = dx / dm, dy / dm, -dx / dm, -dy / dm
+    out[6], out[7], out[8], out[9] = -dy / d2, dx / d2, dy / d2, -dx / d2
+    if rate:
+        out[10:12] = J_M @ qm_dot
+    return out, dm, math.atan2(-dy, -dx)
 
 
 def bar_yaw_pitch(end1: np.ndarray, end2: np.ndarray) -> tuple[float, float]:
@@ -418,16 +648,35 @@ def sway_offset(
     differs from it only through the slow change of the hang's shape with d and γ1, is not
     differentiated. Returns :class:`SwayOffset`.
     """
+    args = sway_args(q, bar_ends, geom, form, bar_end_velocities, q_dot)
+    s, s_dot, e_perp, e_par, hang = _sway_offset(*args)
+    return SwayOffset(s, s_dot if args[11] else None, e_perp, e_par, hang)
+
+
+def sway_args(
+    q: np.ndarray,
+    bar_ends: np.ndarray,
+    geom: Geometry,
+    form: Formation | None = None,
+    bar_end_velocities: np.ndarray | None = None,
+    q_dot: np.ndarray | None = None,
+) -> tuple:
+    """The arguments of the compiled :func:`sway_offset` kernel ``_sway_offset`` (same inputs)."""
     f = form if form is not None else formation(q)
+    e, rate, ev, qd = sway_arrays(bar_ends, bar_end_velocities, q_dot)
+    return (np.ascontiguousarray(q, dtype=np.float64), e, float(geom.bar_length), float(geom.cable_length),
+            float(geom.attach_offset), float(geom.lam), float(f.d), float(f.gamma2), f.J_d, f.J_gamma1, f.J_gamma2,
+            rate, ev, qd)
+
+
+def sway_arrays(bar_ends: np.ndarray, bar_end_velocities: np.ndarray | None, q_dot: np.ndarray | None) -> tuple:
+    """(bar ends (2, 3), rate known, bar-end velocities (2, 3), q̇ (8,)) as the sway kernel takes
+    them (without the rate: the ends and zeros stand in for the velocities)."""
     e = np.ascontiguousarray(bar_ends, dtype=np.float64).reshape(2, 3)
     rate = bar_end_velocities is not None and q_dot is not None
     ev = np.ascontiguousarray(bar_end_velocities, dtype=np.float64).reshape(2, 3) if rate else e
     qd = np.ascontiguousarray(q_dot, dtype=np.float64).reshape(8) if rate else _ZERO8
-    q = np.ascontiguousarray(q, dtype=np.float64)
-    s, s_dot, e_perp, e_par, hang = _sway_offset(
-        q, e, float(geom.bar_length), float(geom.cable_length), float(geom.attach_offset), float(geom.lam),
-        float(f.d), float(f.gamma2), f.J_d, f.J_gamma1, f.J_gamma2, rate, ev, qd)
-    return SwayOffset(s, s_dot if rate else None, e_perp, e_par, hang)
+    return e, rate, ev, qd
 
 
 _ZERO8 = np.zeros(8)
@@ -450,7 +699,7 @@ def _sway_offset(q, e, lB, lC, attach_offset, lam, d, gamma2, J_d, J_gamma1, J_g
     rho2 = max(Db[0] * Db[0] + Db[1] * Db[1], EPS_DIST**2)
     yaw = math.atan2(Db[1], Db[0])
     pitch = math.asin(max(-1.0, min(1.0, Db[2] / nb)))
-    s = np.array([r @ e_perp, r @ e_par - hang[0], r[2] - hang[1], wrap_2pi(yaw - gamma2), pitch - hang[2]])
+    s = np.array([r @ e_perp, r @ e_par - hang[0], r[2] - hang[1], nb_wrap_2pi(yaw - gamma2), pitch - hang[2]])
     s_dot = np.zeros(5)
     if rate:
         model = _bar_model(q, 0.0, 0.0, lB, lC, attach_offset, lam, True, d, gamma2, J_d, J_gamma2)
