@@ -51,6 +51,13 @@ def needed(s: int, p_prod: int, p_cons: int) -> bool:
     return -(-s // p_cons) * p_cons < s + p_prod
 
 
+def takes(s: int, p_prod: int, p_cons: int, t: int) -> bool:
+    """Will a consumer of period ``p_cons`` whose next step starts at ``t`` still take the
+    sample stamped ``s`` of a producer of period ``p_prod``? (:func:`needed`, and not older
+    than the sample that step uses)"""
+    return needed(s, p_prod, p_cons) and s >= (t // p_prod) * p_prod
+
+
 @dataclass
 class NodeSpec:
     """Ports and period of a node, as the plan sees them."""
@@ -192,8 +199,8 @@ class Runner:
 
     Lockstep bookkeeping: ``need[topic]`` is the stamp of each input the next step takes
     (:func:`stamp_for` of the current ``t``) and ``nmiss`` how many of them have not arrived;
-    :meth:`ProcessEngine.deliver` decrements it, :meth:`prune` (after each step) recounts it, so
-    the scheduler tests readiness in O(1)."""
+    :meth:`ProcessEngine.deliver` decrements it, :meth:`prune` (at the start and after each step)
+    recounts it, so the scheduler tests readiness in O(1)."""
 
     def __init__(self, node: Node, plan: Plan, engine: ProcessEngine):
         self.node = node
@@ -225,7 +232,7 @@ class Runner:
         self.need: dict[str, int] = {}
         self.nmiss = 0
         self._prunes = 0
-        self._recount()
+        self.prune()
 
     # -- lockstep ------------------------------------------------------------------------
     def wants(self, topic: str, s: int) -> bool:
@@ -234,17 +241,7 @@ class Runner:
             return False
         if self.engine.mode == "realtime":
             return True
-        P = self.P
-        return -(-s // P) * P < s + pp and s >= (self.t // pp) * pp
-
-    def _recount(self) -> None:
-        t, need, n = self.t, self.need, 0
-        for tp, pp, b in self._ins:
-            s = (t // pp) * pp
-            need[tp] = s
-            if s not in b:
-                n += 1
-        self.nmiss = n
+        return takes(s, pp, self.P, self.t)
 
     def missing(self) -> list[tuple[str, int]]:
         """Inputs (topic, stamp) the next lockstep step still waits for."""
@@ -270,12 +267,11 @@ class Runner:
         n = 0
         for tp, pp, b in self._ins:
             keep = (t // pp) * pp
-            old = need[tp]
-            if old < keep:
-                need[tp] = keep
-                if b:
-                    for s in range(old, keep, pp):
-                        b.pop(s, None)
+            old = need.get(tp, keep)
+            need[tp] = keep
+            if old < keep and b:
+                for s in range(old, keep, pp):
+                    b.pop(s, None)
             if sweep and b:
                 for s in [s for s in b if s < keep]:
                     del b[s]
@@ -446,9 +442,7 @@ class ProcessEngine:
         with self.lock:
             msg = None
             for r, pp, P, b in route:
-                # wanted: a multiple of the consumer period in [stamp, stamp + pp), and not older
-                # than what the consumer's next step takes
-                if -(-stamp // P) * P < stamp + pp and stamp >= (r.t // pp) * pp:
+                if takes(stamp, pp, P, r.t):
                     if msg is None:
                         try:
                             msg = codec.decode(topic, data)
