@@ -39,7 +39,7 @@ def bench_kernel(nsteps: int = 300_000) -> float:
     p.reset(att, shape="static", alpha=0.05)
     cn_sum, cn_last, cn_tmp = p._cn_bufs(2)
     plat = np.array([[12.0, -1.0, 0.4, 1.5708, 0.0, 0.5, 0.0], [12.0, 1.0, 0.4, 1.5708, 0.0, 0.5, 0.0]])
-    args = (p.pos, p.vel, p._frc, nsteps, 1e-4, att, np.zeros((2, 3)), plat,
+    args = (p.pos, p.vel, nsteps, 1e-4, att, np.zeros((2, 3)), plat,
             np.array([5.5, 0.0, 0.0]), p.prm, p._f_sum, cn_sum, cn_last, p._f_tmp, cn_tmp, p._work)
     best = math.inf
     for _ in range(3):  # best of three: the machine is shared

@@ -220,8 +220,8 @@ def _load(pos, vel, attv, W):
 
 
 @numba.njit(cache=True, error_model="numpy", fastmath=_FAST)
-def _store(W, pos, vel, frc):
-    """Work buffer -> state (N,3) arrays and the last evaluated forces frc (N,3)."""
+def _store(W, pos, vel):
+    """Work buffer -> state (N,3) arrays."""
     nc = pos.shape[0] // 2
     ne = nc + 1
     for c in range(2):
@@ -234,18 +234,15 @@ def _store(W, pos, vel, frc):
             vel[i, 0] = W[_RU, e]
             vel[i, 1] = W[_RV, e]
             vel[i, 2] = W[_RW, e]
-            frc[i, 0] = W[_RTX, e]
-            frc[i, 1] = W[_RTY, e]
-            frc[i, 2] = W[_RTZ, e]
 
 
 @numba.njit(cache=True, error_model="numpy", fastmath=_FAST)
-def _integrate(pos, vel, frc, nsteps, h, att, attv, plat, wind, prm, f_sum, cn_sum, cn_last, f_tmp, cn_tmp, W):
+def _integrate(pos, vel, nsteps, h, att, attv, plat, wind, prm, f_sum, cn_sum, cn_last, f_tmp, cn_tmp, W):
     """nsteps semi-implicit Euler steps of h (s) of the state pos, vel (N,3), run in the work
     buffer W, with the attachment points at att + attv·τ and the platforms moved by τ at inner
     time τ. Accumulates f_sum (2,3) (force of each cable on its UAV) and cn_sum (2, P+1)
-    (normal contact force on bar end c from platform j, last column: ground); f_tmp, cn_tmp,
-    cn_last and frc (N,3) hold those of the last evaluated step. nsteps = 0 evaluates the forces
+    (normal contact force on bar end c from platform j, last column: ground); f_tmp, cn_tmp and
+    cn_last hold those of the last evaluated step. nsteps = 0 evaluates the forces
     of the current state once (τ = 0) and does not step."""
     nc = pos.shape[0] // 2
     ne = nc + 1
@@ -454,7 +451,7 @@ def _integrate(pos, vel, frc, nsteps, h, att, attv, plat, wind, prm, f_sum, cn_s
     for cc in range(2):
         for j in range(npl + 1):
             cn_last[cc, j] = cn_tmp[cc, j]
-    _store(W, pos, vel, frc)
+    _store(W, pos, vel)
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -624,7 +621,7 @@ def input_size(npl: int) -> int:
 
 
 @numba.njit(cache=True, error_model="numpy")
-def _advance(pos, vel, frc, W, prm, u, nsteps, h, dt, ref_dt, advance_attach, attach, attach_vel,
+def _advance(pos, vel, W, prm, u, nsteps, h, dt, ref_dt, advance_attach, attach, attach_vel,
              f_sum, cn_sum, cn_last, f_tmp, cn_tmp, b):
     """One exchange period dt (s) in one call: validate the flat inputs u (:data:`U_ATT` …),
     run :func:`_integrate` (nsteps of h), move the attachment points to the end of the period
@@ -641,7 +638,7 @@ def _advance(pos, vel, frc, W, prm, u, nsteps, h, dt, ref_dt, advance_attach, at
     attv = u[U_ATTV:U_REF].reshape((2, 3))
     wind = u[U_WIND:U_PLAT]
     plat = u[U_PLAT:].reshape((npl, 7))
-    _integrate(pos, vel, frc, nsteps, h, att, attv, plat, wind, prm, f_sum, cn_sum, cn_last, f_tmp, cn_tmp, W)
+    _integrate(pos, vel, nsteps, h, att, attv, plat, wind, prm, f_sum, cn_sum, cn_last, f_tmp, cn_tmp, W)
     if not math.isfinite(pos[0, 0] + pos[-1, 2]):
         return 2
     ref = np.empty((2, 3))
@@ -712,7 +709,6 @@ class Payload:
         mass[self.nc - 1] = m_end
         mass[self.n - 1] = m_end
         self.mass = mass
-        self.minv = 1.0 / mass
         mu = 0.5 * m_end
         prm = np.zeros(_NPRM)
         prm[_K] = p.spring_rate
@@ -745,7 +741,6 @@ class Payload:
         self.attach_vel = np.zeros((2, 3))
         self.t = 0.0
         # preallocated work arrays
-        self._frc = np.zeros((self.n, 3))
         self._f_sum = np.zeros((2, 3))
         self._f_tmp = np.zeros((2, 3))
         self._work = work_buffer(mass)
@@ -944,7 +939,7 @@ class Payload:
         if size is None:
             size = self._bsize[npl] = self.output_layout(self.nc, npl)["size"]
         b = np.empty(size)  # one fresh buffer per call
-        r = _advance(self.pos, self.vel, self._frc, self._work, self.prm, u, n, h, dt, ref_dt, advance_attach,
+        r = _advance(self.pos, self.vel, self._work, self.prm, u, n, h, dt, ref_dt, advance_attach,
                      self.attach, self.attach_vel, self._f_sum, cn_sum, cn_last, self._f_tmp, cn_tmp, b)
         if r == 1:
             for name, lo, hi in (("attach_pos", U_ATT, U_ATTV), ("attach_vel", U_ATTV, U_REF), ("ref_pos", U_REF, U_REFV),
@@ -1009,7 +1004,7 @@ class Payload:
         plat = self._no_plat if platforms is None else np.ascontiguousarray(platforms, dtype=np.float64)
         w = self._zero3 if wind is None else _as("wind", wind, (3,))
         cn_sum, cn_last, cn_tmp = self._cn_bufs(plat.shape[0])
-        _integrate(self.pos, self.vel, self._frc, 0, 0.0, self.attach, self.attach_vel, plat, w, self.prm,
+        _integrate(self.pos, self.vel, 0, 0.0, self.attach, self.attach_vel, plat, w, self.prm,
                    self._f_sum, cn_sum, cn_last, self._f_tmp, cn_tmp, self._work)
         rp = self.attach if ref_pos is None else _as("ref_pos", ref_pos, (2, 3))
         rv = self.attach_vel if ref_vel is None else _as("ref_vel", ref_vel, (2, 3))
