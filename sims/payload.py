@@ -237,6 +237,19 @@ def _store(W, pos, vel):
 
 
 @numba.njit(cache=True, error_model="numpy", fastmath=_FAST)
+def _kv_axial(dx, dy, dz, dvx, dvy, dvz, k, c, l0):
+    """Kelvin–Voigt link along (dx, dy, dz) (end b − end a, m) with relative velocity (dvx,
+    dvy, dvz) (m/s): its length ℓ, unit vector ê and axial force f = k (ℓ − ℓ0) + c Δv·ê (N,
+    positive in tension; f ê acts on end a). Shared by the cable links and the bar link."""
+    ll = math.sqrt(dx * dx + dy * dy + dz * dz)
+    il = 1.0 / ll
+    ex = dx * il
+    ey = dy * il
+    ez = dz * il
+    return ll, ex, ey, ez, k * (ll - l0) + c * (dvx * ex + dvy * ey + dvz * ez)
+
+
+@numba.njit(cache=True, error_model="numpy", fastmath=_FAST)
 def _integrate(pos, vel, nsteps, h, att, attv, plat, wind, prm, f_sum, cn_sum, cn_last, f_tmp, cn_tmp, W):
     """nsteps semi-implicit Euler steps of h (s) of the state pos, vel (N,3), run in the work
     buffer W, with the attachment points at att + attv·τ and the platforms moved by τ at inner
@@ -311,15 +324,8 @@ def _integrate(pos, vel, nsteps, h, att, attv, plat, wind, prm, f_sum, cn_sum, c
             for j in range(nc):
                 a = o + j
                 b = a + 1
-                dx = X[b] - X[a]
-                dy = Y[b] - Y[a]
-                dz = Z[b] - Z[a]
-                ll = math.sqrt(dx * dx + dy * dy + dz * dz)
-                il = 1.0 / ll
-                ex = dx * il
-                ey = dy * il
-                ez = dz * il
-                f = k * (ll - l0) + c * ((U[b] - U[a]) * ex + (V[b] - V[a]) * ey + (Wz[b] - Wz[a]) * ez)
+                ll, ex, ey, ez, f = _kv_axial(X[b] - X[a], Y[b] - Y[a], Z[b] - Z[a],
+                                              U[b] - U[a], V[b] - V[a], Wz[b] - Wz[a], k, c, l0)
                 if tonly and (ll < l0 or f < 0.0):
                     f = 0.0
                 FX[b] = f * ex
@@ -350,15 +356,8 @@ def _integrate(pos, vel, nsteps, h, att, attv, plat, wind, prm, f_sum, cn_sum, c
                 TY[e] = -air * (V[e] - fw * wy) - beta * m * V[e] + GY[e] - FY[e] + FY[e + 1] + GY[e + 1]
                 TZ[e] = -air * (Wz[e] - fw * wz) - beta * m * Wz[e] - m * g + GZ[e] - FZ[e] + FZ[e + 1] + GZ[e + 1]
         # bar link (both ways) and bar drag, one half per end with its own velocity
-        dx = X[eb] - X[ea]
-        dy = Y[eb] - Y[ea]
-        dz = Z[eb] - Z[ea]
-        ll = math.sqrt(dx * dx + dy * dy + dz * dz)
-        il = 1.0 / ll
-        ex = dx * il
-        ey = dy * il
-        ez = dz * il
-        f = kb * (ll - lb) + cbar * ((U[eb] - U[ea]) * ex + (V[eb] - V[ea]) * ey + (Wz[eb] - Wz[ea]) * ez)
+        ll, ex, ey, ez, f = _kv_axial(X[eb] - X[ea], Y[eb] - Y[ea], Z[eb] - Z[ea],
+                                      U[eb] - U[ea], V[eb] - V[ea], Wz[eb] - Wz[ea], kb, cbar, lb)
         TX[ea] += f * ex
         TY[ea] += f * ey
         TZ[ea] += f * ez
