@@ -100,18 +100,7 @@ class ZenohTransport(Transport):
         if self.lockstep and engine.runners:
             names = sorted(self._local)
             self._in_prefixes = sorted((key(self.run_id, f"_in/{n}/") for n in names), key=len, reverse=True)
-            if len(names) == 1:
-                # origin ANY: the wake-up samples of this process reach it too
-                self._inbox = self.session.declare_subscriber(
-                    key(self.run_id, f"_in/{names[0]}/**"), zenoh.handlers.FifoChannel(1 << 20))
-            else:
-                self._queue = queue.SimpleQueue()
-                for n in names:
-                    self.subs.append(self.session.declare_subscriber(key(self.run_id, f"_in/{n}/**"), self._queue.put))
-            self._wake_key = key(self.run_id, f"_in/{names[0]}/_wake")
-            self.polls = True
-            self._waker = threading.Thread(target=self._wake_loop, name="barlift-wake", daemon=True)
-            self._waker.start()
+            self._declare_inboxes(names)
         outs = set()
         for r in engine.runners:
             outs |= set(r.spec.outputs) | set(r.spec.sporadic) | {f"node/{r.node.name}/status"}
@@ -123,6 +112,23 @@ class ZenohTransport(Transport):
                     self._fans[tp] = self._fan_map(tp)
 
     # -- lockstep inbox ----------------------------------------------------------------------
+    def _inbox_key(self, node: str) -> str:
+        return key(self.run_id, f"_in/{node}/**")
+
+    def _declare_inboxes(self, names: list[str]) -> None:
+        """Subscribe to the lockstep inboxes of this process's nodes (read by :meth:`poll`)."""
+        if len(names) == 1:
+            # origin ANY: the wake-up samples of this process reach it too
+            self._inbox = self.session.declare_subscriber(self._inbox_key(names[0]), zenoh.handlers.FifoChannel(1 << 20))
+        else:
+            self._queue = queue.SimpleQueue()
+            for n in names:
+                self.subs.append(self.session.declare_subscriber(self._inbox_key(n), self._queue.put))
+        self._wake_key = key(self.run_id, f"_in/{names[0]}/_wake")
+        self.polls = True
+        self._waker = threading.Thread(target=self._wake_loop, name="barlift-wake", daemon=True)
+        self._waker.start()
+
     def _wake_loop(self) -> None:
         # a blocked poll returns at least every 0.1 s (abort checks, signals, status)
         while not self._closed.wait(0.1):

@@ -41,6 +41,7 @@ from barlift.bus import codec
 from barlift.bus.engine import Abort, LocalTransport, ProcessEngine
 from barlift.bus.messages import RunEvent, RunMeta
 from barlift.bus.session import key
+from barlift.bus.shm_transport import ShmTransport, bus_for_run
 from barlift.bus.watchdog import Watchdog
 from barlift.bus.zenoh_transport import Barrier, ZenohTransport
 
@@ -172,14 +173,14 @@ def worker_env() -> dict[str, str]:
 class _Zygote:
     """The launcher's end of the worker zygote (``python -m barlift.deploy.worker --zygote``)."""
 
-    def __init__(self, plan_file: Path, log: Path):
+    def __init__(self, plan_file: Path, log: Path, pass_fds: tuple[int, ...] = ()):
         from .worker import set_parent_death_signal
 
         self.log = open(log, "wb")  # noqa: SIM115 - closed in close()
         self.p = subprocess.Popen(
             [sys.executable, "-m", "barlift.deploy.worker", "--zygote", str(plan_file)],
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self.log, preexec_fn=set_parent_death_signal,
-            env=worker_env(),
+            env=worker_env(), pass_fds=pass_fds,
         )
         self.children: dict[str, _ZygoteChild] = {}
         self.by_pid: dict[int, _ZygoteChild] = {}
@@ -534,6 +535,9 @@ class _MultiProcessRun:
         self.failsafe_since: float | None = None
         self.failsafe_until = 0.0
         self.failsafe_reason = ""
+        #: shared-memory mailboxes between the processes started here ([deploy] bus, None: Zenoh)
+        self.shm_bus = bus_for_run(sc.deploy.bus, launcher.mode, launcher.plan, launcher.procs)
+        self.fds = tuple(self.shm_bus.fds()) if self.shm_bus is not None else ()
 
     def execute(self) -> RunResult:
         self.open_bus()
@@ -646,7 +650,11 @@ class _MultiProcessRun:
             return
         for n in self.local_nodes:
             n.warmup()
-        transport = ZenohTransport(self.session, self.run_id, shm=L.sc.deploy.shm, recorder_remote=False)
+        if self.shm_bus is not None:
+            transport = ShmTransport(self.session, self.run_id, shm=L.sc.deploy.shm, recorder_remote=False,
+                                     bus=self.shm_bus.doc(), me=LAUNCHER, node_proc=self.node_proc)
+        else:
+            transport = ZenohTransport(self.session, self.run_id, shm=L.sc.deploy.shm, recorder_remote=False)
         self.engine = ProcessEngine(self.local_nodes, L.plan, transport, mode=L.mode, rt_factor=L.rt_factor,
                                     stop_after_settled=L.sc.run.stop_after_settled)
         if rec is not None:
@@ -693,6 +701,7 @@ class _MultiProcessRun:
             "rt_factor": L.rt_factor,
             "zenoh_config": L.zenoh_config,
             "start_timeout": L.sc.deploy.start_timeout,
+            "bus_shm": self.shm_bus.doc() if self.shm_bus is not None else None,
         }
         plan_file = Path(self.tmp.name) / "plan.json"
         plan_file.write_text(json.dumps(plan_doc))
@@ -705,7 +714,7 @@ class _MultiProcessRun:
 
         self.log_dir.mkdir(parents=True, exist_ok=True)
         if self.workers and os.environ.get("BARLIFT_ZYGOTE", "1") != "0":
-            self.zygote = _Zygote(plan_file, self.log_dir / "zygote.log")
+            self.zygote = _Zygote(plan_file, self.log_dir / "zygote.log", self.fds)
         for proc in self.workers:
             log = self.logs[proc] = self.log_dir / f"{proc}.log"
             if self.zygote is not None:
@@ -714,7 +723,7 @@ class _MultiProcessRun:
             self.children[proc] = subprocess.Popen(
                 [sys.executable, "-m", "barlift.deploy.worker", str(plan_file), proc],
                 stdout=open(log, "wb"), stderr=subprocess.STDOUT, env=worker_env(),  # noqa: SIM115
-                preexec_fn=set_parent_death_signal,
+                preexec_fn=set_parent_death_signal, pass_fds=self.fds,
             )
         if self.zygote is not None:
             if not self.zygote.wait_pids(self.L.sc.deploy.start_timeout):
@@ -958,4 +967,6 @@ class _MultiProcessRun:
             self.ctl.undeclare()
         if self.session is not None:
             self.session.close()
+        if self.shm_bus is not None:
+            self.shm_bus.close()
         self.tmp.cleanup()

@@ -105,6 +105,10 @@ class DeploySection(_S):
     process name to the nodes it hosts; ``inproc`` puts every node in the launcher's process."""
 
     shm: bool = False
+    #: the lockstep data path between the processes the launcher starts on this host: "auto" =
+    #: shared-memory mailboxes (barlift.bus.shm_transport; Linux x86-64), "zenoh" = every sample
+    #: on Zenoh. Either way the same results bit for bit; Zenoh carries everything else.
+    bus: Literal["auto", "zenoh"] = "auto"
     inproc: bool = False
     processes: dict[str, list[str]] = {}
     zenoh_config: str = ""

@@ -36,8 +36,9 @@ import zenoh
 
 from barlift.bus.engine import Abort, ProcessEngine
 from barlift.bus.session import TlsParams, key, link_lease, make_config
+from barlift.bus.shm_transport import transport_for
 from barlift.bus.watchdog import heartbeat_period
-from barlift.bus.zenoh_transport import Barrier, ZenohTransport
+from barlift.bus.zenoh_transport import Barrier
 
 from . import scenario as scn
 from .build import make_plan
@@ -78,7 +79,7 @@ def run_worker(plan_doc: dict, proc: str) -> int:
     )
     session = zenoh.open(cfg)
     mode = plan_doc.get("mode", sc.run.mode)
-    transport = ZenohTransport(session, run_id, shm=plan_doc.get("shm", False))
+    transport = transport_for(session, run_id, plan_doc, proc, mode, shm=plan_doc.get("shm", False))
     engine = ProcessEngine(mine, plan, transport, mode=mode, rt_factor=plan_doc.get("rt_factor", 0.0),
                            stop_after_settled=sc.run.stop_after_settled)
     start = threading.Event()
@@ -169,6 +170,8 @@ def run_worker(plan_doc: dict, proc: str) -> int:
             engine._run_lockstep(None)
         engine.publish_status()
         done_pub.put(json.dumps({"end": engine.plan.end}).encode())
+        if getattr(transport, "stats", None):  # the shared-memory data path's counters, for the log
+            print(f"barlift worker {proc}: shared-memory bus {transport.stats}", file=sys.stderr, flush=True)
         # stay up (session open, token declared) until the launcher says exit or is lost:
         # our last samples must reach the recorder, and our token's loss would look like a crash
         while not exit_ev.wait(0.5):
