@@ -282,6 +282,8 @@ class Launcher:
         #: set while a multi-process run is up: launcher endpoint and worker processes
         self.endpoint: str | None = None
         self.children: dict[str, subprocess.Popen] = {}
+        #: the lockstep data path between the processes started here ("shm" | "zenoh"; "" in-process)
+        self.data_path = ""
         #: multi-process: the Zenoh configs and endpoints (refuses a bad config or TLS file now)
         self.bus = None if self._in_process() else run_bus(sc.deploy, self.zenoh_config)
 
@@ -538,6 +540,7 @@ class _MultiProcessRun:
         #: shared-memory mailboxes between the processes started here ([deploy] bus, None: Zenoh)
         self.shm_bus = bus_for_run(sc.deploy.bus, launcher.mode, launcher.plan, launcher.procs)
         self.fds = tuple(self.shm_bus.fds()) if self.shm_bus is not None else ()
+        launcher.data_path = "shm" if self.shm_bus is not None else "zenoh"
 
     def execute(self) -> RunResult:
         self.open_bus()
