@@ -7,7 +7,8 @@
    own samples of step k to the one after it — with 24 deliveries per step made of the paper
    run's real msgpack samples (``payload/cables`` ~2 KB among them). Transports: the
    shared-memory mailboxes of :mod:`barlift.bus.shm_transport` (the ``Ring`` class itself,
-   ``eventfd`` wake-up), OS pipes, AF_UNIX SEQPACKET socket pairs (the same framing), and Zenoh
+   ``eventfd`` wake-up), OS pipes, AF_UNIX SEQPACKET socket pairs (the same framing), iceoryx2's
+   Python bindings (byte slices + an event service, if ``iceoryx2`` is installed), and Zenoh
    peer sessions read the way ``ZenohTransport`` reads its inbox. Reports steps/s, CPU µs per
    delivery (all processes' CPU time / deliveries) and the delivery latency (median, p99).
 1. One-way and round-trip latency (median, p99) of a state-sized message (a msgpack
@@ -21,6 +22,7 @@
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import mmap
 import multiprocessing as mp
 import os
@@ -260,6 +262,44 @@ def _chain_child(kind: str, i: int, links: dict, samples, steps: int, go, res) -
                         return
                     body, stamp, tl = _FRAME.unpack_from(m, 0)
                     on(stamp, m[_FRAME.size + tl:])
+    elif kind == "iceoryx2":  # its Python bindings: a byte-slice service per link, an event service per process
+        import ctypes
+
+        import iceoryx2 as iox2
+
+        iox2.set_log_level_from_env_or(iox2.LogLevel.Warn)
+        node = iox2.NodeBuilder.new().create(iox2.ServiceType.Ipc)
+        run = links["run"]
+
+        def pubsub(link):
+            return (node.service_builder(iox2.ServiceName.new(f"{run}/l{link}"))
+                    .publish_subscribe(iox2.Slice[ctypes.c_uint8]).subscriber_max_buffer_size(256)
+                    .max_publishers(1).max_subscribers(1).history_size(0).open_or_create())
+
+        def event(p):
+            return node.service_builder(iox2.ServiceName.new(f"{run}/ev{p}")).event().open_or_create()
+
+        isub = pubsub(src).subscriber_builder().buffer_size(256).create()
+        opub = pubsub(i).publisher_builder().initial_max_slice_len(4096).allocation_strategy(
+            iox2.AllocationStrategy.PowerOfTwo).create()
+        listener = event(i).listener_builder().create()
+        notifier = event(dst).notifier_builder().create()
+        wait = iox2.Duration.from_millis(1000)
+
+        def send(tb, stamp, data):
+            frame = _FRAME.pack(_FRAME.size - 4 + len(tb) + len(data), stamp, len(tb)) + tb + data
+            smp = opub.loan_slice_uninit(len(frame))
+            ctypes.memmove(smp.payload().data_ptr, frame, len(frame))
+            smp.assume_init().send()
+            notifier.notify()
+
+        def recv():
+            listener.timed_wait(wait)
+            while (smp := isub.receive()) is not None:
+                q = smp.payload()
+                m = ctypes.string_at(q.data_ptr, q.len())
+                body, stamp, tl = _FRAME.unpack_from(m, 0)
+                on(stamp, m[_FRAME.size + tl:])
     else:  # zenoh: the real ZenohTransport pattern (inbox FIFO channel read by the stepping thread)
         ports = links["ports"]
         cfg = make_config(listen=[f"tcp/127.0.0.1:{ports[i]}"], connect=[f"tcp/127.0.0.1:{ports[j]}" for j in range(i)])
@@ -323,6 +363,8 @@ def compare(kind: str, samples, steps: int) -> dict:
         for j in range(n):
             a, b = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
             links["w"][(j, (j + 1) % n)], links["r"][(j, (j + 1) % n)] = a, b
+    elif kind == "iceoryx2":
+        links = {"run": f"barlift-bench-{os.getpid()}-{time.monotonic_ns()}"}
     else:
         links = {"ports": [free_port() for _ in range(n)]}
     pipes = [ctx.Pipe() for _ in range(n)]
@@ -356,7 +398,8 @@ def main() -> None:
     ap.add_argument("--samples", type=int, default=3000)
     ap.add_argument("--steps", type=int, default=5000, help="steps of the transport comparison")
     ap.add_argument("--part", choices=["compare", "latency", "chain", "all"], default="all")
-    ap.add_argument("--kinds", default="shm,pipe,seqpacket,zenoh", help="transports compared")
+    ap.add_argument("--kinds", default="shm,pipe,seqpacket,iceoryx2,zenoh",
+                    help="transports compared (iceoryx2: only if its wheel is installed)")
     ap.add_argument("--quick", action="store_true")
     a = ap.parse_args()
     dur = 2.0 if a.quick else 10.0
@@ -368,6 +411,9 @@ def main() -> None:
               + " ".join(f"{x:.1f}" for x in os.getloadavg()))
         print("  samples: " + ", ".join(f"{tp} {n} B" for tp, n in sizes))
         for kind in a.kinds.split(","):
+            if kind == "iceoryx2" and importlib.util.find_spec("iceoryx2") is None:
+                print("  iceoryx2 : SKIPPED — not installed (pip install iceoryx2)")
+                continue
             r = compare(kind, samples, a.steps)
             print(f"  {kind:9s}: {r['steps_s']:7.0f} steps/s, {r['cpu_us']:5.1f} µs CPU per delivery, "
                   f"latency median {r['lat_med_us']:6.0f} µs, p99 {r['lat_p99_us']:6.0f} µs", flush=True)
