@@ -622,6 +622,8 @@ class ProcessEngine:
         monotonic = time.monotonic
         # a transport that polls (Zenoh inboxes) is read by this thread when no node can step
         polls = getattr(self.transport, "polls", False)
+        # a transport that batches its wake-ups (shared-memory mailboxes) sends them after each step
+        end_step = getattr(self.transport, "end_step", None)
         while True:
             if self.abort_reason is not None:
                 raise Abort(self.abort_reason)
@@ -650,6 +652,8 @@ class ProcessEngine:
                     if delay > 0:
                         time.sleep(delay)
                 best.step(inputs)
+                if end_step is not None:
+                    end_step()
                 with lock:
                     best.prune()
             now = monotonic()

@@ -14,8 +14,10 @@ Zenoh's Python path, and it is what the design card asks for).
   first out; across rings none is needed, the lockstep buffers are keyed by stamp (a run is
   the same bit for bit whatever the arrival order). The stores are ordered by the CPU
   (x86-64's total store order; :func:`available` turns the path off on other machines).
-* **Wake-up.** One ``eventfd`` per consuming process: a producer writes it after each record, the
-  consumer blocks on it (``poll``, GIL released) when none of its nodes can step — no spinning. A
+* **Wake-up.** One ``eventfd`` per consuming process: a producer writes it once per step for
+  every process it wrote records to (:meth:`ShmTransport.end_step`, which the engine calls after
+  each step; also before this process blocks or waits), so a consumer is woken once for all
+  the samples of a step, not once per sample; the consumer blocks on it (``poll``, GIL released) when none of its nodes can step — no spinning. A
   full ring (a producer running ahead, e.g. a node without inputs) makes the producer wait in
   1 ms sleeps while it keeps draining its own mailboxes (so two processes each waiting on the
   other's full ring cannot deadlock), and gives up when the run is aborted.
@@ -219,6 +221,8 @@ class ShmTransport(ZenohTransport):
         self._poller.register(self._efd, select.POLLIN)
         self._topics: dict[bytes, str] = {}
         self.stats = {"sent": 0, "received": 0, "bad": 0, "oversize": 0, "full_waits": 0}
+        #: eventfds of the processes written to since the last :meth:`end_step`
+        self._wake: set[int] = set()
 
     # -- set-up ------------------------------------------------------------------------------
     def attach(self, engine) -> None:
@@ -279,6 +283,15 @@ class ShmTransport(ZenohTransport):
         else:
             super()._put(pub, data, att)
 
+    def end_step(self) -> None:
+        """Wake every process this one wrote records to since the last call (the engine calls
+        this after each step)."""
+        wake = self._wake
+        if wake:
+            for efd in wake:
+                os.eventfd_write(efd, 1)
+            wake.clear()
+
     def wake(self) -> None:
         try:
             os.eventfd_write(self._efd, 1)
@@ -288,6 +301,7 @@ class ShmTransport(ZenohTransport):
     def poll(self, timeout: float) -> None:
         """Block on the eventfd (at most ``timeout`` s) unless samples are pending; deliver
         every pending sample (mailboxes, then Zenoh inboxes) to the engine."""
+        self.end_step()
         if not any(r.pending() for r in self._in) and (self._queue is None or self._queue.empty()):
             if self._poller.poll(timeout * 1000.0):
                 try:
@@ -329,6 +343,10 @@ class ShmTransport(ZenohTransport):
             r.dropped["_shm/bad"] = r.dropped.get("_shm/bad", 0) + 1
 
     def close(self) -> None:
+        try:
+            self.end_step()
+        except OSError:
+            pass
         super().close()
         rings = [r for r, _ in self._out.values()] + self._in
         self._out, self._in = {}, []
@@ -365,6 +383,7 @@ class _Port:
         if not ring.try_put(self.tb, stamp, data):
             tr.stats["full_waits"] += 1
             while not ring.try_put(self.tb, stamp, data):
+                tr.end_step()  # the consumer must know what is there to make room
                 tr.drain()  # never wait on a peer that waits on our own full mailbox
                 if tr.engine.abort_reason is not None:
                     from .engine import Abort
@@ -372,7 +391,7 @@ class _Port:
                     raise Abort(tr.engine.abort_reason)
                 time.sleep(0.001)
         tr.stats["sent"] += 1
-        os.eventfd_write(self.efd, 1)
+        tr._wake.add(self.efd)
 
 
 def bus_for_run(bus: str, mode: str, plan, procs: dict[str, list[str]]) -> ShmBus | None:

@@ -170,8 +170,10 @@ def run_worker(plan_doc: dict, proc: str) -> int:
             engine._run_lockstep(None)
         engine.publish_status()
         done_pub.put(json.dumps({"end": engine.plan.end}).encode())
-        if getattr(transport, "stats", None):  # the shared-memory data path's counters, for the log
-            print(f"barlift worker {proc}: shared-memory bus {transport.stats}", file=sys.stderr, flush=True)
+        cpu = os.times()  # for the log (BARLIFT_LOG_DIR): where a run's CPU time goes, by process
+        print(f"barlift worker {proc}: CPU {cpu.user:.2f} s user + {cpu.system:.2f} s sys; data path "
+              + (f"shared memory {transport.stats}" if getattr(transport, "stats", None) else "Zenoh"),
+              file=sys.stderr, flush=True)
         # stay up (session open, token declared) until the launcher says exit or is lost:
         # our last samples must reach the recorder, and our token's loss would look like a crash
         while not exit_ev.wait(0.5):
