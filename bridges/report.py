@@ -13,7 +13,7 @@ recorded samples (the recorder samples every topic uniformly):
 - ``first_avoidance_time``: first ``controller/status`` sample with V > 0 (paper ≈ 7 s).
 - ``rho_change_time``: first sample whose ρ differs from the initial one (paper ≈ 45 s).
 - ``stage_switch_time``: first ``controller/status`` sample in stage ``landing`` (fallback: the
-  first ``run/events`` ``stage_switch``) (paper 134.1 s).
+  first ``run/events`` ``stage_switch`` to landing) (paper 134.1 s).
 - ``settled_time``: the ``run/events`` ``settled`` event — its structured ``at`` field (the
   start of the settle second, NOTES §4), else its stamp (fallback: first status sample in
   stage ``settled``) (paper 167.2 s). ``touchdown_time`` likewise.
@@ -22,7 +22,9 @@ recorded samples (the recorder samples every topic uniformly):
   robots' mean ``platform_height``).
 - ``d_band_fraction``: fraction of the navigation-stage samples with d in [d_min, d_max]
   (``controller/status`` d; band from ``run/meta``'s scenario ``controller.d_min/d_max`` if
-  given, else [3, 5] m); ``d_nav_min``/``d_nav_max``.
+  given, else [3, 5] m); ``d_nav_min``/``d_nav_max``. "Navigation" here and below includes the
+  ``rendezvous`` stage (after the trajectory's end, the same law (19) flies the formation to
+  the robots with the same d band).
 - ``V_max``, ``V_max_time``; ``avoidance_windows``: runs of consecutive samples with V > 0,
   as [first, last] sample times.
 - ``bar_rms_outside`` / ``bar_rms_inside``: RMS of ‖(x̃, ỹ, z̃)‖ (``controller/status`` errors)
@@ -500,7 +502,7 @@ def event_times(rec: Recording) -> dict[str, float | None]:
     t = st["t"]
     switch = _first(t, st["stage"] == "landing")
     if switch is None:
-        switch = _event_time(rec, "stage_switch", "landing") or _event_time(rec, "stage_switch")
+        switch = _event_time(rec, "stage_switch", "-> landing")  # not "navigation -> rendezvous"
     touchdown = _event_time(rec, "touchdown")
     if touchdown is None:
         touchdown = _first(t, st["stage"] == "touchdown")
@@ -541,7 +543,7 @@ def metrics_of(rec: Recording) -> dict:
 
     # UAV distance band over the navigation stage
     lo, hi = _band(rec)
-    nav = st["stage"] == "navigation"
+    nav = np.isin(st["stage"], ("navigation", "rendezvous"))  # the law (19) in both
     d = st["d"]
     m["d_band"] = [lo, hi]
     m["d_band_fraction"] = _f(np.mean((d[nav] >= lo) & (d[nav] <= hi))) if nav.any() else None

@@ -154,7 +154,7 @@ class ControllerErrors(msgspec.Struct, kw_only=True, forbid_unknown_fields=True)
     gammam: float | None = None
 
 
-Stage = Literal["navigation", "landing", "touchdown", "settled", "failsafe", "idle", "hold"]
+Stage = Literal["navigation", "rendezvous", "landing", "touchdown", "settled", "failsafe", "idle", "hold"]
 
 
 class ControllerStatus(Msg):

@@ -27,8 +27,11 @@ motor lag (≈ 55° phase margin), attitude ≈ 6 rad/s, velocity PI ≈ 1.4 rad
 velocity error fed to the integrators is clamped to ``i_band`` so a large command step winds
 them up little (less overshoot), while they still remove a steady load or wind.
 
-Options for a slung load set down on stiff cables (defaults = the behaviour above;
-``scenarios/paper-quad.toml`` sets them, tests/test_quad.py measures them):
+Options for a slung load set down on stiff cables, all on by default (issue 14: one set of
+defaults per vehicle for every campaign family; the values and why: README "Terms beyond the
+paper's law"; tests/test_quad.py measures them; ``load_observer_tau = 0``,
+``moment_feedforward = false``, ``ref_tau_h = 0``, ``load_hint = "world"`` give the plain
+cascade above):
 
 - ``load_observer_tau`` > 0: external-force observer. The residual of the translational
   dynamics m a − T R ẑ_b + m g ẑ (measured acceleration, thrust 4 k_T Ω̄² from the measured mean
@@ -92,7 +95,7 @@ class QuadCascadeParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True
     drag_feedforward: Annotated[bool, Meta(description="feed forward the drag of the commanded velocity")] = True
     load_observer_tau: Annotated[
         float, Meta(ge=0.0, description="time constant of the external-force observer, s (0 = off: the f_ext hint as given)")
-    ] = 0.0
+    ] = 0.1
     load_observer_axes: Annotated[
         Literal["vertical", "all"],
         Meta(description="axes the observer replaces the f_ext hint on: 'vertical' (z) or 'all' (x, y, z)"),
@@ -103,13 +106,13 @@ class QuadCascadeParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True
     load_hint: Annotated[
         Literal["world", "heading"],
         Meta(description="horizontal part of the f_ext hint: 'world' (as given) or 'heading' (turns with the yaw)"),
-    ] = "world"
+    ] = "heading"
     moment_feedforward: Annotated[
         bool, Meta(description="feed the moment of the external force about the g.c. forward into the rate loop")
-    ] = False
+    ] = True
     ref_tau_h: Annotated[
         float, Meta(ge=0.0, description="time constant of the horizontal reference model seen by the integrators, s (0 = raw command)")
-    ] = 0.0
+    ] = 0.8
 
     def __post_init__(self):
         if self.thrust_min >= self.thrust_max:

@@ -29,8 +29,10 @@ command step winds up no integral. Measured (tests/test_xcell_closed_loop.py, mo
 controller at 5 ms): 2 m/s north step 90 % in 1.83 s, 2 % overshoot; east 1.66 s, 11 %;
 1 m/s climb 0.91 s, 9 %; with a 25 N load 1.58 s/−1 %, 1.45 s/7 %, 1.04 s/9 %.
 
-Options for a slung load carried through turns and set down (defaults = the behaviour above;
-``scenarios/paper.toml`` turns all three on, tests/test_xcell_closed_loop.py measures them):
+Options for a slung load carried through turns and set down, all three on by default (issue 14:
+one set of defaults per vehicle for every campaign family; README "Terms beyond the paper's
+law"; ``ref_frame = "world"``, ``load_hint = "world"``, ``load_observer_tau = 0`` give the plain
+cascade above; tests/test_xcell_closed_loop.py measures them):
 ``ref_frame = "heading"`` filters the integrators' reference in the heading frame (no steady
 lag ref_tau_h·ω·v on a command turning with the vehicle); ``load_hint = "heading"`` turns the
 horizontal part of the force hint with the vehicle (a world-fixed hint is a disturbance rotating
@@ -86,7 +88,7 @@ class XCellCascadeParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=Tru
     ref_frame: Annotated[
         Literal["world", "heading"],
         Meta(description="frame of the horizontal reference model: 'world' (NED) or 'heading' (turns with the yaw)"),
-    ] = "world"
+    ] = "heading"
     #: how the horizontal part of the force hint ``f_ext`` is held. "world": as given (world
     #: ENU). "heading": it turns with the vehicle — rotated by the heading change since the
     #: first update — for a load whose pull is fixed relative to the heading (a slung load
@@ -96,7 +98,7 @@ class XCellCascadeParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=Tru
     load_hint: Annotated[
         Literal["world", "heading", "vertical"],
         Meta(description="horizontal part of the f_ext hint: 'world' (as given), 'heading' (turns with the yaw) or 'vertical' (dropped)"),
-    ] = "world"
+    ] = "heading"
     # vertical channel -> collective
     k_w: Annotated[float, Meta(ge=0.0, description="vertical velocity -> collective, rad/(m/s)")] = 0.012
     k_wi: Annotated[float, Meta(ge=0.0, description="vertical velocity integral -> collective, rad/m")] = 0.03
@@ -116,7 +118,7 @@ class XCellCascadeParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=Tru
     #: k_c the vehicle then descends at ≈ v_c·I/(I + k_c), I = k_wi·∂T/∂col ≈ 33 N/m, i.e. it
     #: hardly moves while the cable unloads. The horizontal part of the hint is left as
     #: ``load_hint`` makes it. Needs ``state["acceleration"]`` (world ENU, kinematic). 0 = off.
-    load_observer_tau: Annotated[float, Meta(ge=0.0, description="time constant of the vertical external-force observer, s (0 = off)")] = 0.0
+    load_observer_tau: Annotated[float, Meta(ge=0.0, description="time constant of the vertical external-force observer, s (0 = off)")] = 0.3
     load_observer_max: Annotated[float, Meta(gt=0.0, description="bound of the observed vertical external force, N")] = 80.0
     collective_min: Annotated[float, Meta(description="collective limit, rad")] = -0.1
     collective_max: Annotated[float, Meta(description="collective limit, rad")] = 0.3

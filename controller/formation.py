@@ -23,7 +23,8 @@ What it computes each step (NOTES §3, §5):
   path following on the closest point s(t) before and after the switch, and the stage
   supervisor (:mod:`barlift.controller.supervisor`).
 
-Choices beyond NOTES (each a switch; defaults in brackets):
+Choices beyond NOTES (each a switch; defaults in brackets; ``controller.law = "paper"`` turns the
+extra terms of the law off at once, README "Terms beyond the paper's law"):
 
 - ``controller.d_band`` ["constraint"]: while d is outside [d_min, d_max] its row also joins
   priority 1, so the bar x-y task cannot leak through N1·N2 into d while V > 0 ("task" = (19)
@@ -35,14 +36,14 @@ Choices beyond NOTES (each a switch; defaults in brackets):
   robots would end up under the wrong ends; with keep_order the landing bar-yaw error is
   wrap_2π(θ* + π − bar yaw) and the robots' relative orientation tracks the bar yaw (θ* + π
   before the switch and once settled) modulo 2π.
-- ``controller.a_l_gain`` [1 = paper]: scale of the swing feedforward A_ℓ. With perfectly
+- ``controller.a_l_gain`` [0; 1 = paper]: scale of the swing feedforward A_ℓ. With perfectly
   tracking (kinematic) UAVs and a measured α̇ it forms a loop of gain a_l_gain through the
   pendulum; 1 and 0.5 diverge within seconds against the lumped-mass payload, 0 does not.
 - ``landing.swing_damping``, ``swing_lead``, ``swing_washout`` [0, 0, 0 = paper]: anti-sway
   term c·h·(sin α + τ_s cos α·α̇)·e⊥, washed out with τ_w, in the x-y rows of the landing law
   (landing and touchdown): the measured-bar x-y loop undamps the bar's lateral pendulum when the
   UAVs lag their commands.
-- ``controller.sway_damping``, ``sway_lead``, ``sway_washout`` [0, 0, 0 = paper]: anti-sway of
+- ``controller.sway_damping``, ``sway_lead``, ``sway_washout`` [[1, 1, 1, 0.5, 1], 0, 4 s; 0 = paper]: anti-sway of
   every bar row in navigation, landing and touchdown (until a bar end touches its platform):
   c_j·washout(s_j + τ_s ṡ_j) with s the measured bar's offset from its static hang under the
   suspension (:func:`barlift.controller.tasks.sway_offset`: lateral, longitudinal, vertical,
@@ -51,6 +52,10 @@ Choices beyond NOTES (each a switch; defaults in brackets):
   cables (lateral and longitudinal swing, torsion, bounce, pitching); the term gives ≈ (c − k)/2
   back. With kinematic UAVs and the real payload the paper's law alone lets these swings grow
   until the cables go slack (issue 6).
+- ``controller.d_margin`` [0.25 m; 0 = paper]: the d task acts outside [d_min + margin,
+  d_max − margin], so that vehicles lagging their commands keep the real d inside the band.
+- ``controller.rendezvous``, ``controller.floor``, ``controller.trajectory.end``: the rendezvous
+  stage and the references' terrain clearance (:mod:`barlift.controller.rendezvous`).
 - ``controller.projector`` ["paper"], ``controller.jacobian`` ["exact"],
   ``controller.gamma1_dot_ff`` ["zero"], ``zm_dot_ff`` / ``gamma2_dot_ff`` ["filtered", τ =
   ``ff_tau``].
@@ -72,12 +77,21 @@ from numba import njit
 
 from barlift.controller import nullspace as ns
 from barlift.controller import tasks as tk
+from barlift.controller.rendezvous import (
+    FloorParams,
+    RendezvousParams,
+    RendezvousReference,
+    floor_clip,
+    floor_height,
+    trajectory_end,
+)
 from barlift.controller.scripted import ScriptedParams
 from barlift.controller.supervisor import (
     FAILSAFE,
     IDLE,
     LANDING,
     NAVIGATION,
+    RENDEZVOUS,
     SETTLED,
     TOUCHDOWN,
     Supervisor,
@@ -109,8 +123,9 @@ class ControllerParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True)
     varsigma: Annotated[float, Meta(gt=0.0, lt=1.0, description="ς: V_i < ς counts as 0")] = 0.001
     # task 2: distance band (13), weight distribution, bar altitude
     #: the band the d task acts on is [d_min + d_margin, d_max − d_margin]: with vehicles that
-    #: lag their commands (helicopters), a margin keeps the real d inside [d_min, d_max]
-    d_margin: Annotated[float, Meta(ge=0.0, description="inner margin of the d band the controller enforces, m")] = 0.0
+    #: lag their commands (helicopters, ≈ 0.8 s), a margin keeps the real d inside [d_min, d_max]
+    #: (0 = the paper's band)
+    d_margin: Annotated[float, Meta(ge=0.0, description="inner margin of the d band the controller enforces, m (0 = paper)")] = 0.25
     d_min: Annotated[float, Meta(gt=0.0, description="lower end of the UAV distance band, m")] = 3.0
     d_max: Annotated[float, Meta(gt=0.0, description="upper end of the UAV distance band, m")] = 5.0
     k_d: Annotated[list[Gain], Meta(min_length=2, max_length=2, description="(k_d,1 m/s, k_d,2 1/m)")] = (
@@ -162,7 +177,7 @@ class ControllerParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True)
     #: growth of the measured-bar loop stays, at a frequency raised by 1/√(1 − a)) and an
     #: ill-posed loop for a = 1, which diverges within seconds with the sampled controller.
     #: Use 0 and the anti-sway term (``sway_damping``) instead.
-    a_l_gain: Annotated[float, Meta(ge=0.0, le=1.0, description="scale of the swing feedforward A_ℓ; 1 = paper")] = 1.0
+    a_l_gain: Annotated[float, Meta(ge=0.0, le=1.0, description="scale of the swing feedforward A_ℓ; 1 = paper")] = 0.0
     ff_tau: Annotated[float, Meta(gt=0.0, description="low-pass time constant of the finite-difference feedforwards, s")] = 0.3
     #: anti-sway ("suspension damping"; 0 = the paper's law) in navigation, landing and touchdown
     #: until a bar end touches its platform (then the bar no longer hangs free; the term stays off).
@@ -188,13 +203,21 @@ class ControllerParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True)
     sway_damping: Annotated[
         list[Annotated[float, Meta(ge=0.0)]],
         Meta(min_length=5, max_length=5, description="[c_lateral, c_longitudinal, c_vertical, c_yaw, c_pitch] 1/s (0 = paper)"),
-    ] = msgspec.field(default_factory=lambda: [0.0, 0.0, 0.0, 0.0, 0.0])
+    ] = msgspec.field(default_factory=lambda: [1.0, 1.0, 1.0, 0.5, 1.0])
     sway_lead: Annotated[float, Meta(ge=0.0, description="τ_s: lead of the horizontal anti-sway terms on the offset rate, s")] = 0.0
-    sway_washout: Annotated[float, Meta(ge=0.0, description="τ_w: washout (high-pass) time constant of the anti-sway term, s (0 = none)")] = 0.0
+    sway_washout: Annotated[float, Meta(ge=0.0, description="τ_w: washout (high-pass) time constant of the anti-sway term, s (0 = none)")] = 4.0
+    #: "family" (default): the typed defaults above, one set that serves every campaign family
+    #: (README "Terms beyond the paper's law"); "paper": the paper's literal law (19)/(20) —
+    #: every term beyond it off, whatever the fields say (:meth:`literal`)
+    law: Annotated[Literal["family", "paper"], Meta(description="'family' (defaults with the extra terms) or 'paper' (the literal law)")] = "family"
     # failsafe
     stale_timeout: Annotated[float, Meta(gt=0.0, description="realtime: input older than this (s) -> failsafe")] = 0.25
     startup_grace: Annotated[float, Meta(ge=0.0, description="no stale-input failsafe before this sim time, s")] = 1.0
     trajectory: BarTrajectoryParams = msgspec.field(default_factory=BarTrajectoryParams)
+    #: after the trajectory's end: fly to the robots (barlift.controller.rendezvous)
+    rendezvous: RendezvousParams = msgspec.field(default_factory=RendezvousParams)
+    #: terrain clearance of the navigation and rendezvous references (barlift.controller.rendezvous)
+    floor: FloorParams = msgspec.field(default_factory=FloorParams)
     scripted: ScriptedParams = msgspec.field(default_factory=ScriptedParams)
 
     def __post_init__(self):
@@ -208,6 +231,13 @@ class ControllerParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True)
         for t0, r in self.rho_schedule:
             if not 0.0 < r < 1.0:
                 raise ValueError(f"controller.rho_schedule: ρ must be in (0, 1), got {r} at t={t0}")
+
+    def literal(self) -> ControllerParams:
+        """These parameters with every term beyond the paper's law (19) off (``law = "paper"``):
+        d_margin 0, d_band "task", A_ℓ gain 1, no anti-sway (sway_damping, lead, washout 0), no
+        wind/load feed-forward. The gains, the trajectory, the rendezvous and the floor stay."""
+        return msgspec.structs.replace(
+            self, d_margin=0.0, d_band="task", a_l_gain=1.0, sway_damping=[0.0] * 5, sway_lead=0.0, sway_washout=0.0)
 
     def rho(self, t: float) -> float:
         """UAV 1's weight share ρ at time t (s)."""
@@ -258,6 +288,15 @@ class LandingParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     swing_damping: Annotated[float, Meta(ge=0.0, description="c: suspension velocity per metre of lateral bar swing h sin α in landing and touchdown, 1/s (0 = paper)")] = 0.0
     swing_lead: Annotated[float, Meta(ge=0.0, description="τ_s: lead of the swing-damping term on the swing rate (≈ the UAVs' velocity lag), s")] = 0.0
     swing_washout: Annotated[float, Meta(ge=0.0, description="τ_w: washout (high-pass) time constant of the swing-damping term, s (0 = none)")] = 0.0
+
+
+def _law(p: ControllerParams, L: LandingParams) -> tuple[ControllerParams, LandingParams]:
+    """The parameters in effect: as given (``controller.law = "family"``) or, for "paper", with
+    every term beyond the paper's law off (:meth:`ControllerParams.literal`; landing: no swing
+    damping)."""
+    if p.law != "paper":
+        return p, L
+    return p.literal(), msgspec.structs.replace(L, swing_damping=0.0, swing_lead=0.0, swing_washout=0.0)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -588,10 +627,12 @@ class FormationController:
         geometry: tk.Geometry | None = None,
         bar_weight: float = 4.75 * 9.7917,
     ):
-        self.p = params or ControllerParams()
-        self.L = landing or LandingParams()
+        self.p, self.L = _law(params or ControllerParams(), landing or LandingParams())
         self.geom = geometry or tk.Geometry(lam=self.p.lam)
         self.traj = BarTrajectory(self.p.trajectory)
+        self.rdv = RendezvousReference(self.p.rendezvous)
+        self._t_end = trajectory_end(self.p.trajectory)
+        self._clipped = False  # a reference was clipped at the floor (the event is raised once)
         self.path = PlanarPath(path or PlanarPathParams())
         self.sup = Supervisor(self.L, bar_weight)
         self.forces_lp = LowPass(self.p.force_tau)
@@ -627,6 +668,10 @@ class FormationController:
         self._field_a = tk._field_scales(self.field.a)
         self._expo_far = tk.potential_cutoff(self.field)
         # gains of the navigation law (_nav_core)
+        g = self.geom  # the UAV g.c. hangs h + attachment offset above the bar (nominal d)
+        hang = math.sqrt(max(g.cable_length**2 - 0.25 * (self.d_ref - g.bar_length) ** 2, 0.0)) + g.attach_offset
+        self._z_floor = floor_height(p.floor, hang)
+        self.rdv.p = p.rendezvous
         self._K = np.array([p.k_v, *p.k_d, *p.k_lz, *p.k_lx, *p.k_ly, *p.k_gamma2, *p.k_psi1, *p.k_psi2,
                             *self._d_band], dtype=np.float64)
         self._k_dm, self._k_gm = tuple(map(float, L.k_dm)), tuple(map(float, L.k_gammam))
@@ -636,7 +681,8 @@ class FormationController:
         keeping the state (stage, filters, references). The model geometry (``lam``, lengths),
         the trajectory and the potential exponent ``n`` are those of the start and must not
         change (the node only lets through fields that keep them)."""
-        self.p, self.L = params, landing
+        self.p, self.L = _law(params, landing)
+        landing = self.L
         self.sup.landing = landing
         self.forces_lp.tau = params.force_tau
         for r in (self.zm_rate, self.bar_yaw_rate, self.g1_rate):
@@ -781,6 +827,14 @@ class FormationController:
             sx.contact_force = meas.contact_force
         prev_stage = self.sup.stage
         events += self.sup.update(sx)
+        D = None
+        if self.sup.stage == NAVIGATION:
+            D = self.traj.evaluate(t)
+            why = self._trajectory_ended(t, D)
+            if why:
+                events += self.sup.enter_rendezvous(t, why)
+                self._clip(D, NAVIGATION, t, events)  # a descending reference ends at the floor
+                self.rdv.start(D)
         stage = self.sup.stage
         bar_yaw_dot = self.bar_yaw_rate.update(bar_yaw, fdt)
         if stage != prev_stage:
@@ -790,13 +844,15 @@ class FormationController:
             if stage == TOUCHDOWN:
                 self._z_td0 = None
         diag = dict(formation=f, bar=bar, potential=pot)
-        sway = self._sway(sway_gain, fdt) if stage in (NAVIGATION, LANDING, TOUCHDOWN) and sway_gain is not None else None
+        sway = (self._sway(sway_gain, fdt) if stage in (NAVIGATION, RENDEZVOUS, LANDING, TOUCHDOWN)
+                and sway_gain is not None else None)
         if sway is not None:
             diag["sway"] = sway
         vm = None
         rerr: dict = {}
-        if stage == NAVIGATION:
-            v, status, d2 = self._navigation(t, q, f, model, pot, xl, bar_yaw, f_fil, rho, fdt, sway)
+        if stage in (NAVIGATION, RENDEZVOUS):
+            D = self._reference(stage, D, rp, fdt, t, events)
+            v, status, d2 = self._navigation(t, q, f, model, pot, xl, bar_yaw, f_fil, rho, fdt, sway, D)
             diag.update(d2)
             if robots:
                 vm, rerr = self._robot_cmd(rp, self._path_gamma(rp), rp["theta_dot"])
@@ -839,16 +895,53 @@ class FormationController:
         x0, x1, x2, x3, x4, ep0, ep1, _, ea0, ea1, _ = xs
         return np.array([x0 * ep0 + x1 * ea0, x0 * ep1 + x1 * ea1, x2, x3, x4])
 
-    def _navigation(self, t, q, f, model, pot, xl, bar_yaw, f_fil, rho, dt, sway=None):
-        """Navigation law (19) (:func:`_nav_core`) at t (s) with the measured bar centre xl and yaw;
-        model = (J, X) of :func:`_model` (f and the bar model are views of them)."""
+    def _trajectory_ended(self, t: float, D: np.ndarray) -> str:
+        """Why the navigation trajectory has ended at t (s) with its reference D (4, 3) — its
+        end, the mission time, or a descending reference at the floor — or "" (go on)."""
+        r = self.p.rendezvous
+        if not r.enabled:
+            return ""
+        if t >= self._t_end:
+            return f"trajectory end {self._t_end:.3f} s"
+        if r.mission_time is not None and t >= r.mission_time:
+            return f"mission time {r.mission_time:.3f} s"
+        if D[0, 2] < self._z_floor and D[1, 2] < 0.0:
+            return f"the descending reference reached the floor z = {self._z_floor:.3f} m"
+        return ""
+
+    def _reference(self, stage: str, D, rp, dt: float, t: float, events: list) -> np.ndarray:
+        """Bar reference D (4, 3) of the navigation law: the trajectory's (navigation, D given) or
+        the rendezvous reference (goal: the robots' midpoint at h_r + H, their velocity fed
+        forward), clipped at the floor (the first clip raises a ``reference_clipped`` event)."""
+        if stage == RENDEZVOUS:
+            goal, goal_dot = (rp["xi_m"], rp["xi_m_dot"]) if rp is not None else (None, None)
+            D = self.rdv.update(dt, goal, goal_dot, self.L.h_r + self.p.rendezvous.height)
+        elif D is None:
+            D = self.traj.evaluate(t)
+        self._clip(D, stage, t, events)
+        return D
+
+    def _clip(self, D: np.ndarray, stage: str, t: float, events: list) -> None:
+        """Clip the bar reference D (4, 3) at the floor in place; the first clip of the run
+        appends a ``reference_clipped`` event to ``events``."""
+        z = float(D[0, 2])
+        if floor_clip(D, self._z_floor) and not self._clipped:
+            self._clipped = True
+            events.append(("reference_clipped", f"{stage} bar reference z = {z:.3f} m clipped at the floor "
+                           f"{self._z_floor:.3f} m at t={t:.3f} s (controller.floor; reported once)"))
+
+    def _navigation(self, t, q, f, model, pot, xl, bar_yaw, f_fil, rho, dt, sway=None, D=None):
+        """Navigation law (19) (:func:`_nav_core`) at t (s) with the measured bar centre xl and yaw,
+        tracking the bar reference D (4, 3) (default: the trajectory at t); model = (J, X) of
+        :func:`_model` (f and the bar model are views of them)."""
         p = self.p
         if f_fil is not None:
             g1_t = ns.weight_error(float(f_fil[0]), float(f_fil[1]), rho, p.k_gamma1[0], p.k_gamma1[1])
         else:
             g1_t = 0.0
         g1_dot_star = self.g1_rate.update(f.gamma1 + g1_t, dt) if p.gamma1_dot_ff == "filtered" else 0.0
-        D = self.traj.evaluate(t)
+        if D is None:
+            D = self.traj.evaluate(t)
         paper = p.projector == "paper"
         J, b, contrib, vk, out = _nav_core(
             D, math.hypot(D[1, 0], D[1, 1]), self._vhat, self._psi_prev, 0.5 * self.d_ref, q, xl, bar_yaw, f.d,

@@ -263,7 +263,7 @@ def paper_initial_state(params: ControllerParams | None = None, bar: HangingBarP
     return q, np.array([m1[0], m1[1], m2[0], m2[1]])
 
 
-_STAGE_CODE = {"navigation": 0, "landing": 1, "touchdown": 2, "settled": 3, "failsafe": 4, "idle": 5}
+_STAGE_CODE = {"navigation": 0, "landing": 1, "touchdown": 2, "settled": 3, "failsafe": 4, "idle": 5, "rendezvous": 6}
 
 
 def run_harness(

@@ -2,7 +2,10 @@
 
 Stages and transitions:
 
-- ``navigation`` → ``landing`` when the robots are present, the bar g.c. is closer than
+- ``navigation`` → ``rendezvous`` when the navigation trajectory has ended (its end, the mission
+  time or the floor; decided by the controller, :meth:`Supervisor.enter_rendezvous`,
+  :mod:`barlift.controller.rendezvous`): the formation flies to the robots.
+- ``navigation`` or ``rendezvous`` → ``landing`` when the robots are present, the bar g.c. is closer than
   ``landing.switch_distance`` (10 m) to the landing point, d_r = ‖ξ_ℓ − [ξ_m; h_r]‖ < 10 m, and no
   obstacle is near (V = 0) — the paper's condition (switch at 134.1 s).
 - ``landing`` → ``touchdown`` when the measured bar centre is less than
@@ -28,6 +31,7 @@ import math
 from dataclasses import dataclass, field
 
 NAVIGATION = "navigation"
+RENDEZVOUS = "rendezvous"
 LANDING = "landing"
 TOUCHDOWN = "touchdown"
 SETTLED = "settled"
@@ -86,14 +90,23 @@ class Supervisor:
         self.t_failsafe = t
         return [("failsafe", f"{reason} (from {prev} at t={t:.3f} s)")]
 
-    def command_landing(self, t: float) -> list[tuple[str, str]]:
-        """Switch navigation -> landing now, whatever d_r and V (a live ``land`` command).
-        Returns the event, or nothing when not in navigation."""
+    def enter_rendezvous(self, t: float, reason: str) -> list[tuple[str, str]]:
+        """navigation -> rendezvous now (the trajectory ended: ``reason``). Returns the event, or
+        nothing when not in navigation."""
         if self.stage != NAVIGATION:
             return []
+        self._go(t, RENDEZVOUS)
+        return [("stage_switch", f"navigation -> rendezvous at t={t:.3f} s ({reason})")]
+
+    def command_landing(self, t: float) -> list[tuple[str, str]]:
+        """Switch navigation (or rendezvous) -> landing now, whatever d_r and V (a live ``land``
+        command). Returns the event, or nothing when not in navigation or rendezvous."""
+        if self.stage not in (NAVIGATION, RENDEZVOUS):
+            return []
+        prev = self.stage
         self._go(t, LANDING)
         self.t_switch = t
-        return [("stage_switch", f"navigation -> landing at t={t:.3f} s (commanded)")]
+        return [("stage_switch", f"{prev} -> landing at t={t:.3f} s (commanded)")]
 
     def _contact_ok(self, x: SupervisorInputs) -> bool:
         if x.contact is None or x.contact_force is None:
@@ -106,11 +119,12 @@ class Supervisor:
         L = self.landing
         ev: list[tuple[str, str]] = []
         t = x.t
-        if self.stage == NAVIGATION:
+        if self.stage in (NAVIGATION, RENDEZVOUS):
             if x.robots and x.d_r < L.switch_distance and (x.V == 0.0 or not L.require_clear):
+                prev = self.stage
                 self._go(t, LANDING)
                 self.t_switch = t
-                ev.append(("stage_switch", f"navigation -> landing at t={t:.3f} s (d_r={x.d_r:.3f} m, V={x.V:.3g})"))
+                ev.append(("stage_switch", f"{prev} -> landing at t={t:.3f} s (d_r={x.d_r:.3f} m, V={x.V:.3g})"))
         if self.stage == LANDING:
             if x.bar_height < L.touchdown_height and x.bar_xy_error < L.touchdown_xy:
                 self._go(t, TOUCHDOWN)

@@ -389,6 +389,11 @@ class BarTrajectoryParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=Tr
     #: heading (rad) used for the UAV/bar yaw references while the reference's horizontal
     #: speed is below 1e-6 m/s (e.g. a vertical line) and no earlier heading exists
     heading: float = 0.0
+    #: end of the navigation trajectory, s (then the rendezvous stage flies the formation to
+    #: the robots, barlift.controller.rendezvous). Unset: one full cycle of a periodic kind
+    #: (eight 2T, circle T, lissajous T with integer frequencies), never for line / expr; inf:
+    #: never. A descending reference also ends where it reaches the floor (controller.floor).
+    end: Annotated[float, Meta(gt=0.0, description="end of the navigation trajectory, s (unset: one cycle of a periodic kind)")] | None = None
 
     def __post_init__(self):
         if self.kind == "expr":

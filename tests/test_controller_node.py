@@ -200,7 +200,8 @@ def test_node_feeds_measured_velocities_to_the_sway_lead():
     bs = HangingBar().step(q, np.zeros(8), 0.0, np.zeros(3), None)
 
     def cmd(lead, v_bar, v_uav):
-        sc = from_dict({"controller": {"trajectory": hover, "sway_damping": [1.0] * 5, "sway_lead": lead}})
+        sc = from_dict({"controller": {"trajectory": hover, "sway_damping": [1.0] * 5, "sway_lead": lead,
+                                         "sway_washout": 0.0}})  # no washout: the first step's term is not 0
         node = ControllerNode("controller", sc, {})
         node.initial()
         ps = _payload(0.0, 0, bs)

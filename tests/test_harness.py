@@ -11,14 +11,24 @@ from barlift.controller import tasks as tk
 from barlift.controller.formation import ControllerParams, LandingParams
 from barlift.controller.harness import HangingBar, HangingBarParams, run_harness, summary
 
+#: the harness studies the paper's law (19) with the d band as a constraint — the pre-issue-14
+#: typed defaults — and each extra term on its own: the family's extra terms (d margin, A_ℓ gain
+#: 0, anti-sway, README "Terms beyond the paper's law") are off unless a test sets them
+_LAW = dict(d_margin=0.0, a_l_gain=1.0, sway_damping=[0.0] * 5, sway_washout=0.0)
+
+
+def _cp(**kw) -> ControllerParams:
+    return ControllerParams(**{**_LAW, **kw})
+
+
 DT = 0.02
-P = ControllerParams()
+P = _cp()
 L = LandingParams()
 
 
 @pytest.fixture(scope="module")
 def paper():
-    return run_harness(duration=175.0, dt=DT)
+    return run_harness(P, duration=175.0, dt=DT)
 
 
 def _windows(t, mask, gap=1.0):
@@ -85,7 +95,7 @@ def test_paper_tight_touchdown_reaches_5cm():
     """Issue acceptance: by 175 s the bar centre is within 5 cm (x-y) of the robots' midpoint.
     With the paper's gains the x-y error decays at k_ℓx,1 k_ℓx,2 = 0.19 /s, so the offset at
     contact is set by the touchdown threshold: 10 cm (NOTES default) leaves ≈ 9 cm, 5 cm < 5 cm."""
-    r = run_harness(landing=LandingParams(touchdown_xy=0.05), duration=175.0, dt=DT)
+    r = run_harness(P, landing=LandingParams(touchdown_xy=0.05), duration=175.0, dt=DT)
     assert r["settled_time"] is not None and r["settled_time"] < 175.0
     end = r["t"] >= 174.0
     bc, mid = r["bar_center"][end], r["robot_mid"][end]
@@ -119,7 +129,7 @@ def _vtilde(t, q):
 def test_error_bounds_with_velocity_error():
     """Section 4.3: with q̇ = v_c − ṽ, |tanh(k_d2 d̃)| ≤ ‖J_d ṽ‖∞ / k_d1 and V ≤ ‖J1 ṽ‖∞ / k_V
     (ultimate bounds; the states start inside them, so they hold throughout, up to O(Δt))."""
-    r = run_harness(duration=60.0, dt=DT, velocity_error=_vtilde)
+    r = run_harness(P, duration=60.0, dt=DT, velocity_error=_vtilde)
     d = r["d"]
     dt_ = np.where(d > P.d_max, P.d_max - d, np.where(d < P.d_min, P.d_min - d, 0.0))
     lhs = np.abs(np.tanh(P.k_d[1] * dt_))
@@ -141,7 +151,7 @@ def test_coupled_swing_without_swing_feedforward():
     closes a loop of gain a_l_gain through the pendulum: moving the suspension against the
     measured swing changes the measured swing rate itself (with a_l_gain = 1 it diverges — not
     run here). Without it (a_l_gain = 0) the swing stays small and the bar on its reference."""
-    r = run_harness(ControllerParams(a_l_gain=0.0), bar=HangingBarParams(swing="coupled"), duration=40.0, dt=DT)
+    r = run_harness(_cp(a_l_gain=0.0), bar=HangingBarParams(swing="coupled"), duration=40.0, dt=DT)
     assert np.abs(r["alpha"]).max() < 0.3
     m = r["t"] >= 30
     assert np.hypot(r["errors"]["x"][m], r["errors"]["y"][m]).max() < 1.0
@@ -198,7 +208,7 @@ def test_landing_swing_damping_term():
     a, ad, c, ts = 0.05, 0.1, 1.0, 0.8
     outs = {}
     for name, lp in (("off", LandingParams()), ("on", LandingParams(swing_damping=c, swing_lead=ts))):
-        ctl = FormationController(ControllerParams(a_l_gain=0.0), lp, geometry=geom)
+        ctl = FormationController(_cp(a_l_gain=0.0), lp, geometry=geom)
         outs[name] = ctl.update(Measurement(t=0.0, q=q, qm=qm, qm_dot=np.zeros(4), alpha=a, alpha_dot=ad), DT)
         assert ctl.stage == "landing"
     f = tk.formation(q)
@@ -211,7 +221,7 @@ def test_landing_swing_damping_term():
     assert (bar.xi_l[:2] - 0.5 * (q[0:2] + q[4:6])) @ expect > 0  # toward the bar's offset
     # washout: constant α → no term; a step in α → c·h·Δsin α, decaying with τ_w
     tw = 4.0
-    ctl = FormationController(ControllerParams(a_l_gain=0.0), LandingParams(swing_damping=c, swing_washout=tw), geometry=geom)
+    ctl = FormationController(_cp(a_l_gain=0.0), LandingParams(swing_damping=c, swing_washout=tw), geometry=geom)
     sw = []
     for k in range(int(round(8.0 / DT)) + 1):
         al = a if k * DT < 4.0 else 2 * a
@@ -233,7 +243,7 @@ def test_landing_swing_damping_closed_loop(c):
     adds ≈ 0.4/s. The bar settles on the robots either way, within the touchdown tolerance."""
     lp = LandingParams(swing_damping=c, swing_washout=4.0 if c else 0.0)
     bp = HangingBarParams(swing="coupled")
-    r = run_harness(ControllerParams(a_l_gain=0.0), lp, bar=bp, duration=30.0, dt=DT, obstacles=None, wind=None,
+    r = run_harness(_cp(a_l_gain=0.0), lp, bar=bp, duration=30.0, dt=DT, obstacles=None, wind=None,
                     initial=_landing_start())
     t, a = r["t"], r["alpha"]
     n = int(round(4.0 / DT))

@@ -20,6 +20,16 @@ from barlift.controller.formation import ControllerParams, FormationController, 
 from barlift.controller.harness import HangingBarParams, run_harness
 from barlift.sims.paths import BarTrajectoryParams
 
+#: the harness studies the paper's law (19) with the d band as a constraint — the pre-issue-14
+#: typed defaults — and each extra term on its own: the family's extra terms (d margin, A_ℓ gain
+#: 0, anti-sway, README "Terms beyond the paper's law") are off unless a test sets them
+_LAW = dict(d_margin=0.0, a_l_gain=1.0, sway_damping=[0.0] * 5, sway_washout=0.0)
+
+
+def _cp(**kw) -> ControllerParams:
+    return ControllerParams(**{**_LAW, **kw})
+
+
 DT = 0.02
 GEOM = tk.Geometry()
 HOVER = BarTrajectoryParams(kind="line", center=[12.0, 0.0, 14.0], drift=[0.0, 0.0, 0.0])
@@ -60,20 +70,20 @@ def test_sway_term_in_the_navigation_rows():
     moved = ends + v
     meas = lambda t, e, **kw: Measurement(t=t, q=q, bar_ends=e, bar_center=e.mean(axis=0), **kw)  # noqa: E731
     traj = dict(trajectory=HOVER)
-    off, _ = _nav_rows(FormationController(ControllerParams(**traj), geometry=GEOM), meas(0.0, moved))
-    on, out = _nav_rows(FormationController(ControllerParams(sway_damping=C, **traj), geometry=GEOM), meas(0.0, moved))
+    off, _ = _nav_rows(FormationController(_cp(**traj), geometry=GEOM), meas(0.0, moved))
+    on, out = _nav_rows(FormationController(_cp(sway_damping=C, **traj), geometry=GEOM), meas(0.0, moved))
     so = tk.sway_offset(q, moved, GEOM)
     expect_xy = so.s[0] * so.e_perp + so.s[1] * so.e_par
     assert np.allclose(on - off, [expect_xy[0], expect_xy[1], so.s[2], so.s[3]], atol=1e-12)
     assert np.allclose(so.s[:3], [v @ so.e_perp, v @ so.e_par, v[2]], atol=1e-6)
     assert out.diag["sway"][:2] @ v[:2] > 0  # toward the displaced bar
     # at the static hang: nothing
-    on0, _ = _nav_rows(FormationController(ControllerParams(sway_damping=C, **traj), geometry=GEOM), meas(0.0, ends))
-    off0, _ = _nav_rows(FormationController(ControllerParams(**traj), geometry=GEOM), meas(0.0, ends))
+    on0, _ = _nav_rows(FormationController(_cp(sway_damping=C, **traj), geometry=GEOM), meas(0.0, ends))
+    off0, _ = _nav_rows(FormationController(_cp(**traj), geometry=GEOM), meas(0.0, ends))
     assert np.allclose(on0, off0, atol=1e-6)
     # washout: a constant offset gives no term; a step decays with τ_w
     tw = 4.0
-    ctl = FormationController(ControllerParams(sway_damping=C, sway_washout=tw, **traj), geometry=GEOM)
+    ctl = FormationController(_cp(sway_damping=C, sway_washout=tw, **traj), geometry=GEOM)
     sw = []
     for k in range(int(round(8.0 / DT)) + 1):
         t = k * DT
@@ -88,7 +98,7 @@ def test_sway_term_in_the_navigation_rows():
     ev = np.array([[0.1, 0.2, -0.3], [0.0, 0.1, 0.2]])
     qd = np.zeros(8)
     so = tk.sway_offset(q, moved, GEOM, bar_end_velocities=ev, q_dot=qd)
-    ctl = FormationController(ControllerParams(sway_damping=C, sway_lead=ts, **traj), geometry=GEOM)
+    ctl = FormationController(_cp(sway_damping=C, sway_lead=ts, **traj), geometry=GEOM)
     sway = ctl.update(meas(0.0, moved, bar_end_velocities=ev, q_dot=qd), DT).diag["sway"]
     x = so.s + ts * so.s_dot * np.array([1, 1, 0, 1, 0])
     assert np.allclose(sway, [*(x[0] * so.e_perp + x[1] * so.e_par)[:2], x[2], x[3], x[4]], atol=1e-12)
@@ -115,14 +125,14 @@ def test_sway_term_in_the_landing_rows_and_off_after_contact():
         assert ctl.stage == "landing"
         return out
 
-    off = run(ControllerParams()).diag["b_landing"]
-    out = run(ControllerParams(sway_damping=C))
+    off = run(_cp()).diag["b_landing"]
+    out = run(_cp(sway_damping=C))
     s = tk.sway_offset(q, moved, GEOM).s
     assert s[4] == pytest.approx(th, abs=1e-9)
     db = out.diag["b_landing"] - off
     assert db[1] == pytest.approx(s[4], abs=1e-12)  # γ1 row
     assert np.allclose(np.delete(db, [1, 2, 3, 4, 5]), 0.0, atol=1e-12)
-    assert np.allclose(run(ControllerParams(sway_damping=C), (True, False)).diag["b_landing"], off, atol=1e-12)
+    assert np.allclose(run(_cp(sway_damping=C), (True, False)).diag["b_landing"], off, atol=1e-12)
 
 
 def _hover_swing(sway):
@@ -134,7 +144,7 @@ def _hover_swing(sway):
     def pulse(t, q):
         return np.array([0.0, 0.3, 0.0, 0.0, 0.0, 0.3, 0.0, 0.0]) if t < 0.2 else np.zeros(8)  # across the UAV line (along x)
 
-    r = run_harness(ControllerParams(trajectory=HOVER, a_l_gain=0.0, sway_damping=sway), bar=bp, duration=22.0, dt=DT,
+    r = run_harness(_cp(trajectory=HOVER, a_l_gain=0.0, sway_damping=sway), bar=bp, duration=22.0, dt=DT,
                     obstacles=None, wind=None, robots=False, velocity_error=pulse)
     t, a = r["t"], r["alpha"]
     peaks = []
@@ -149,6 +159,6 @@ def _hover_swing(sway):
 def test_measured_bar_feedback_undamps_the_swing_and_the_term_restores_it():
     """Navigation, the paper's x-y slope k = 0.5·0.375: without the term the swing grows at ≈ k/2,
     with c = 1/s it decays at ≈ (c − k)/2."""
-    k = ControllerParams().k_lx[0] * ControllerParams().k_lx[1]
+    k = _cp().k_lx[0] * _cp().k_lx[1]
     assert _hover_swing([0.0] * 5) == pytest.approx(-k / 2, rel=0.15)
     assert _hover_swing([1.0, 0.0, 0.0, 0.0, 0.0]) == pytest.approx((1.0 - k) / 2, rel=0.15)

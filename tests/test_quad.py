@@ -14,6 +14,15 @@ from barlift.controller.adaptation_quad import QuadAdaptation, QuadCascadeParams
 from barlift.sims.frames import quat_to_matrix
 from barlift.sims.quad import ROTOR_DIR, ROTOR_SPIN, Quad, QuadParams, rotor_constants
 
+#: the plain cascade (the stage's own behaviour, the figures of its docstring): the slung-load
+#: options, on in the typed defaults (README "Terms beyond the paper's law"), off unless a test
+#: sets them
+_PLAIN = dict(load_observer_tau=0.0, moment_feedforward=False, ref_tau_h=0.0, load_hint="world")
+
+
+def _plain(**kw) -> QuadCascadeParams:
+    return QuadCascadeParams(**{**_PLAIN, **kw})
+
 RHO, G = 1.225, 9.81  # model tests; the paper scenario uses 1.151 / 9.7917
 
 
@@ -180,7 +189,7 @@ def fly(cmd, load=0.0, wind=(0.0, 0.0, 0.0), t_step=5.0, T=10.0, rho=1.151, g=9.
     point and steady ``wind`` from t = 0; ``cmd`` from ``t_step``. Returns (t, velocity, states)."""
     p = QuadParams()
     q = Quad(p, rho=rho, g=g, position=[0.0, 0.0, 10.0], velocity=[0.0, 0.0, 0.0], yaw=yaw, attach_offset=0.25)
-    a = QuadAdaptation(QuadCascadeParams(), p, rho=rho, g=g)
+    a = QuadAdaptation(_plain(), p, rho=rho, g=g)
     f = np.array([0.0, 0.0, -load])
     w = np.array(wind, dtype=float)
     n = round(T / AP_DT)
@@ -243,7 +252,7 @@ def test_station_keeping_in_steady_wind():
 def test_attitude_target_and_yaw_rate():
     p = QuadParams()
     q = Quad(p, rho=1.151, g=9.7917, position=[0, 0, 10], velocity=[0, 0, 0], yaw=3.0, attach_offset=0.25)
-    a = QuadAdaptation(QuadCascadeParams(), p, rho=1.151, g=9.7917)
+    a = QuadAdaptation(_plain(), p, rho=1.151, g=9.7917)
     act, tgt = a.update(0.0, np.zeros(4), q.state())
     assert tgt["thrust"] == pytest.approx(p.mass * 9.7917, rel=1e-9)
     assert np.allclose(act["rotor_speeds"], q.hover_speed, rtol=1e-6)
@@ -319,7 +328,7 @@ def test_observer_takes_a_vertical_load_step_within_its_time_constant():
     F (τ + τ_m + Δt): the vertical velocity loop (k_v = 3/s) turns it into a sag of at most
     F (τ + τ_m + Δt) / (m k_v) ≈ 0.16 m, against ≈ 1.1 m with the integrator alone."""
     tau, load = 0.1, 25.0
-    cas = QuadCascadeParams(load_observer_tau=tau)
+    cas = _plain(load_observer_tau=tau)
     t, p, fo, _ = hover_under(cas, [0.0, 0.0, -load])
     i1 = np.argmin(np.abs(t - (1.0 + tau)))
     i5 = np.argmin(np.abs(t - (1.0 + 5 * tau)))
@@ -328,14 +337,14 @@ def test_observer_takes_a_vertical_load_step_within_its_time_constant():
     assert fo[-1][2] == pytest.approx(-load, abs=0.1)
     sag = 10.0 - p[:, 2].min()
     bound = load * (tau + QuadParams().motor_time_constant + AP_DT) / (QuadParams().mass * cas.k_v[2])
-    _, p0, _, _ = hover_under(QuadCascadeParams(), [0.0, 0.0, -load])
+    _, p0, _, _ = hover_under(_plain(), [0.0, 0.0, -load])
     sag0 = 10.0 - p0[:, 2].min()
     print(f"observer tau = {tau} s: estimate {fo[i1][2]:.2f} N at 1 tau, sag {sag:.3f} m "
           f"(bound {bound:.3f} m; integrator only: {sag0:.3f} m)")
     assert sag < bound
     assert sag < 0.2 * sag0
     # 'vertical' leaves the horizontal hint alone; 'all' estimates the horizontal force as well
-    cas = QuadCascadeParams(load_observer_tau=tau, load_observer_axes="all")
+    cas = _plain(load_observer_tau=tau, load_observer_axes="all")
     _, _, fo, _ = hover_under(cas, [4.0, -3.0, -load])
     assert np.allclose(fo[-1], [4.0, -3.0, -load], atol=0.3)
 
@@ -350,10 +359,10 @@ def test_moment_feedforward_keeps_the_attitude_under_a_side_pull():
     the pull, when the observer has converged, a small fraction of the error without it."""
     F = 6.0
     kw = dict(load_observer_tau=0.05, load_observer_axes="vertical")
-    t, _, _, att0 = hover_under(QuadCascadeParams(**kw), [F, 0.0, 0.0], T=2.0)
-    _, _, _, att1 = hover_under(QuadCascadeParams(moment_feedforward=True, **kw), [F, 0.0, 0.0], T=2.0)
+    t, _, _, att0 = hover_under(_plain(**kw), [F, 0.0, 0.0], T=2.0)
+    _, _, _, att1 = hover_under(_plain(moment_feedforward=True, **kw), [F, 0.0, 0.0], T=2.0)
     late = t >= 1.9
-    c = QuadCascadeParams()
+    c = _plain()
     est = 0.25 * F / (QuadParams().inertia[1] * c.k_att[1] * c.k_rate[1])
     print(f"side pull {F} N: max attitude error {att0.max():.4f} rad without, {att1.max():.4f} rad with "
           f"the moment feed-forward (estimate {est:.4f} rad)")
@@ -370,7 +379,7 @@ def test_two_dof_reference_model_keeps_the_integrators_off_a_step():
     for tau in (0.0, 0.8):
         q = Quad(p, rho=1.151, g=9.7917, position=[0.0, 0.0, 10.0], velocity=[0.0, 0.0, 0.0], yaw=0.7,
                  attach_offset=0.25)
-        a = QuadAdaptation(QuadCascadeParams(ref_tau_h=tau), p, rho=1.151, g=9.7917)
+        a = QuadAdaptation(_plain(ref_tau_h=tau), p, rho=1.151, g=9.7917)
         vs = []
         for _ in range(round(8.0 / AP_DT)):
             act, _ = a.update(AP_DT, np.array([0.0, 2.0, 0.0, 0.0]), q.state())

@@ -14,6 +14,15 @@ from barlift.controller.adaptation_xcell import XCellAdaptation, XCellCascadePar
 from barlift.sims import frames
 from barlift.sims.xcell import XCell, XCellParams
 
+#: the plain cascade (the stage's own behaviour, the figures of its docstring): the slung-load
+#: options, on in the typed defaults (README "Terms beyond the paper's law"), off unless a test
+#: sets them
+_PLAIN = dict(ref_frame="world", load_hint="world", load_observer_tau=0.0)
+
+
+def _plain(**kw) -> XCellCascadeParams:
+    return XCellCascadeParams(**{**_PLAIN, **kw})
+
 RHO, G = 1.151, 9.7917
 DT = 0.001
 T_STEP = 5.0  # s of settling (load transient) before the step
@@ -24,7 +33,7 @@ def fly(cmd_of_t, duration, *, load=0.0, wind=(0.0, 0.0, 0.0), yaw=0.0, tail="li
     p = XCellParams(tail_rotor=tail)
     heli = XCell(p, rho=RHO, g=G, position=[0.0, 0.0, 10.0], velocity=[0.0, 0.0, 0.0], yaw=yaw,
                  attach_offset=0.25)
-    cas = XCellCascadeParams()
+    cas = _plain()
     ap = XCellAdaptation(cas, p, rho=RHO, g=G)
     f = np.array([0.0, 0.0, -load])
     w = np.asarray(wind, float)
@@ -102,7 +111,7 @@ def test_station_keeping_in_steady_wind(yaw):
 def test_attitude_target_and_outputs_at_hover():
     p = XCellParams()
     heli = XCell(p, rho=RHO, g=G, position=[0, 0, 10], velocity=[0, 0, 0], yaw=0.7, attach_offset=0.25)
-    ap = XCellAdaptation(XCellCascadeParams(), p, rho=RHO, g=G)
+    ap = XCellAdaptation(_plain(), p, rho=RHO, g=G)
     act, tgt = ap.update(0.005, np.array([0.0, 0.0, 0.0, 0.2]), heli.state())
     assert set(act) >= {"collective", "lon", "lat", "pedal", "throttle"}
     tp = heli.trim_point
@@ -112,7 +121,7 @@ def test_attitude_target_and_outputs_at_hover():
     q = np.array(tgt["quaternion"])
     assert np.linalg.norm(q) == pytest.approx(1.0, abs=1e-12)
     assert frames.yaw_of_quaternion(q) == pytest.approx(0.7 + 0.2 * 0.005, abs=1e-6)
-    assert tgt["yaw_rate"] == pytest.approx(0.2 + XCellCascadeParams().k_psi * 0.2 * 0.005, abs=1e-9)
+    assert tgt["yaw_rate"] == pytest.approx(0.2 + _plain().k_psi * 0.2 * 0.005, abs=1e-9)
     assert tgt["thrust"] == pytest.approx(tp["thrust"], rel=0.01)
     with pytest.raises(ValueError, match="cmd"):
         ap.update(0.005, np.zeros(3), heli.state())
@@ -170,7 +179,7 @@ def turn(cascade: XCellCascadeParams, *, hint: bool, duration=35.0, psi0=math.pi
 def test_turn_lag_of_the_world_frame_reference_model():
     """Filtered in NED, the reference model of a command turning with the vehicle lags by
     ref_tau_h·ω: the integrators hold the velocity ≈ ref_tau_h·ω·v short toward the centre."""
-    cas = XCellCascadeParams(ref_frame="world")
+    cas = _plain(ref_frame="world")
     e = turn(cas, hint=False)
     lag = cas.ref_tau_h * W_TURN * V_TURN  # 0.022 m/s
     assert np.mean(e[:, 1]) == pytest.approx(lag, rel=0.1)
@@ -180,7 +189,7 @@ def test_turn_lag_of_the_world_frame_reference_model():
 def test_turn_world_fixed_hint_error():
     """A world-fixed horizontal hint rotates in the loops' frame at ω: the PI velocity loop
     follows that tilt disturbance of amplitude H/T with the error (H/T)/|k_u + k_ui/(jω)|."""
-    cas = XCellCascadeParams(ref_frame="heading", load_hint="world")
+    cas = _plain(ref_frame="heading", load_hint="world")
     e = turn(cas, hint=True)
     T = XCellParams().mass * G - PULL[2]
     expect = (HINT_H / T) / abs(complex(cas.k_u, -cas.k_ui / W_TURN))  # ≈ 0.064 m/s
@@ -190,7 +199,7 @@ def test_turn_world_fixed_hint_error():
 def test_turn_heading_frame_reference_and_hint():
     """ref_frame = load_hint = "heading": the command and the hint are constant in the loops' frame,
     so the turn is flown without a steady velocity error (< 10 % of the world-frame lag)."""
-    cas = XCellCascadeParams(ref_frame="heading", load_hint="heading")
+    cas = _plain(ref_frame="heading", load_hint="heading")
     e = turn(cas, hint=True)
     assert np.max(np.hypot(e[:, 0], e[:, 1])) < 0.1 * cas.ref_tau_h * W_TURN * V_TURN
 
@@ -227,8 +236,8 @@ def test_load_observer_sets_a_load_down():
     descends at ≈ v·I/(I + k_c) (I = k_wi ∂T/∂col ≈ 33 N/m), the cable unloads at ≈ 1.6 N/s and
     still carries more than half the load 5 s after the start; the load observer takes the
     weight change as it comes, so the cable is slack within the observer lag + 24.5 N/(k_c v)."""
-    t, f0 = set_down(XCellCascadeParams())
-    t, f1 = set_down(XCellCascadeParams(load_observer_tau=0.3))
+    t, f0 = set_down(_plain())
+    t, f1 = set_down(_plain(load_observer_tau=0.3))
     at = np.searchsorted(t, 8.0 + 5.0)
     assert f0[at] > 0.5 * 24.5
     assert f1[at] < 0.1 * 24.5
@@ -237,7 +246,7 @@ def test_load_observer_sets_a_load_down():
 @pytest.mark.parametrize("name,axis,amp", CASES, ids=[c[0] for c in CASES])
 def test_velocity_step_with_load_observer(name, axis, amp):
     """The observer keeps the issue 4 step responses (with the 25 N load and its hint)."""
-    cas = XCellCascadeParams(load_observer_tau=0.3)
+    cas = _plain(load_observer_tau=0.3)
     p = XCellParams()
     heli = XCell(p, rho=RHO, g=G, position=[0.0, 0.0, 10.0], velocity=[0.0, 0.0, 0.0], yaw=0.0, attach_offset=0.25)
     ap = XCellAdaptation(cas, p, rho=RHO, g=G)
@@ -268,7 +277,7 @@ def test_update_paths_equal_the_compiled_cascade():
 
     from barlift.controller import adaptation_xcell as AX
 
-    cas = XCellCascadeParams(ref_frame="heading", load_hint="heading", load_observer_tau=0.3, k_acc_ff=0.5)
+    cas = _plain(ref_frame="heading", load_hint="heading", load_observer_tau=0.3, k_acc_ff=0.5)
     a = XCellAdaptation(cas, XCellParams(), rho=RHO, g=G)
     b, c = copy.deepcopy(a), copy.deepcopy(a)
     rng = np.random.default_rng(2)
