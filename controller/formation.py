@@ -77,6 +77,7 @@ from numba import njit
 
 from barlift.controller import nullspace as ns
 from barlift.controller import tasks as tk
+from barlift.controller.disturbance import DRateObserver
 from barlift.controller.rendezvous import (
     FloorParams,
     RendezvousParams,
@@ -206,6 +207,13 @@ class ControllerParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True)
     ] = msgspec.field(default_factory=lambda: [1.0, 1.0, 1.0, 0.5, 1.0])
     sway_lead: Annotated[float, Meta(ge=0.0, description="τ_s: lead of the horizontal anti-sway terms on the offset rate, s")] = 0.0
     sway_washout: Annotated[float, Meta(ge=0.0, description="τ_w: washout (high-pass) time constant of the anti-sway term, s (0 = none)")] = 4.0
+    #: disturbance feed-forward of the d task in navigation and rendezvous
+    #: (:mod:`barlift.controller.disturbance`): δ̂ = Q(ḋ_m − G_n J_d v_c), the part of the
+    #: measured d rate (UAV velocities) the commands do not explain, with G_n = 1/(1 + τ_v s)
+    #: the vehicles' nominal velocity lag and Q = 1/(1 + τ s); −δ̂ is added to the d row, so
+    #: that steady wind and slow turbulence no longer walk d to its band's edge. 0 = off (paper)
+    d_observer_tau: Annotated[float, Meta(ge=0.0, description="τ: filter of the d-rate disturbance estimate, s (0 = off, paper)")] = 2.0
+    d_observer_lag: Annotated[float, Meta(ge=0.0, description="τ_v: the vehicles' nominal velocity lag in the d-rate observer, s")] = 0.8
     #: "family" (default): the typed defaults above, one set that serves every campaign family
     #: (README "Terms beyond the paper's law"); "paper": the paper's literal law (19)/(20) —
     #: every term beyond it off, whatever the fields say (:meth:`literal`)
@@ -237,7 +245,8 @@ class ControllerParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True)
         d_margin 0, d_band "task", A_ℓ gain 1, no anti-sway (sway_damping, lead, washout 0), no
         wind/load feed-forward. The gains, the trajectory, the rendezvous and the floor stay."""
         return msgspec.structs.replace(
-            self, d_margin=0.0, d_band="task", a_l_gain=1.0, sway_damping=[0.0] * 5, sway_lead=0.0, sway_washout=0.0)
+            self, d_margin=0.0, d_band="task", a_l_gain=1.0, sway_damping=[0.0] * 5, sway_lead=0.0, sway_washout=0.0,
+            d_observer_tau=0.0)
 
     def rho(self, t: float) -> float:
         """UAV 1's weight share ρ at time t (s)."""
@@ -466,7 +475,7 @@ def _sway_gain(q, e, lB, lC, attach_offset, lam, d, gamma2, J_d, J_gamma1, J_gam
 
 @njit(cache=True)
 def _nav_core(D, sp, vhat, psi_prev, half, q, xl, bar_yaw, d, Jm, X, J_V, V, A_V, g1_t, g1_dot_star, sway, has_sway,
-              K, band, solve):
+              K, band, solve, d_ff):
     """The navigation stage (paper Section 4.1, NOTES §5) in one call: the references of
     :func:`_uav_refs` (D, sp, vhat, psi_prev, half as there), the task errors d̃ (13), z̃_ℓ, x̃_ℓ,
     ỹ_ℓ (measured bar centre xl), γ̃2 (measured bar yaw, modulo π), ψ̃_i (modulo 2π) and γ̃1
@@ -478,7 +487,8 @@ def _nav_core(D, sp, vhat, psi_prev, half, q, xl, bar_yaw, d, Jm, X, J_V, V, A_V
               γ̇2* + k_γ2,1 tanh(k_γ2,2 γ̃2)]                                       (17)
         b4 = [ψ̇_i* + k_ψi,1 tanh(k_ψi,2 ψ̃_i)]_i                                     (18)
 
-    with the anti-sway term sway (5,) [x, y, z, γ2, γ1] added to the bar rows when has_sway
+    with the d-rate disturbance feed-forward d_ff (m/s, :mod:`barlift.controller.disturbance`) added
+    to the d row, the anti-sway term sway (5,) [x, y, z, γ2, γ1] added to the bar rows when has_sway
     (not to the γ1 row: that one distributes the weight), the d row also in priority 1 when
     band (``d_band = "constraint"``) and d̃ ≠ 0, the stacked Jacobian (:func:`_stack_tasks`) and,
     when solve, the law (19) with the paper's projectors (nullspace ``_paper``). Jm (12, 8) and
@@ -498,7 +508,7 @@ def _nav_core(D, sp, vhat, psi_prev, half, q, xl, bar_yaw, d, Jm, X, J_V, V, A_V
     b = np.empty(m1 + 8)
     b[0] = ns.nb_rhs_avoidance(V, A_V, K[0])[0]
     r = m1
-    b[r] = K[1] * math.tanh(K[2] * d_t)
+    b[r] = K[1] * math.tanh(K[2] * d_t) + d_ff
     if m1 == 2:  # the d row joins priority 1
         b[1] = b[r]
     b[r + 1] = g1_dot_star + g1_t
@@ -633,6 +643,8 @@ class FormationController:
         self.rdv = RendezvousReference(self.p.rendezvous)
         self._t_end = trajectory_end(self.p.trajectory)
         self._clipped = False  # a reference was clipped at the floor (the event is raised once)
+        self.d_obs = DRateObserver(self.p.d_observer_lag, self.p.d_observer_tau or 1.0)
+        self._v_prev: np.ndarray | None = None  # the last navigation command (for the d-rate observer)
         self.path = PlanarPath(path or PlanarPathParams())
         self.sup = Supervisor(self.L, bar_weight)
         self.forces_lp = LowPass(self.p.force_tau)
@@ -689,6 +701,7 @@ class FormationController:
             r.lp.tau = params.ff_tau
         self.swing_lp.tau = landing.swing_washout or 1.0
         self.sway_lp.tau = params.sway_washout or 1.0
+        self.d_obs.lag, self.d_obs.tau = self.p.d_observer_lag, self.p.d_observer_tau or 1.0
         self._derive()
 
     def command_landing(self, t: float) -> list[tuple[str, str]]:
@@ -852,7 +865,7 @@ class FormationController:
         rerr: dict = {}
         if stage in (NAVIGATION, RENDEZVOUS):
             D = self._reference(stage, D, rp, fdt, t, events)
-            v, status, d2 = self._navigation(t, q, f, model, pot, xl, bar_yaw, f_fil, rho, fdt, sway, D)
+            v, status, d2 = self._navigation(t, q, f, model, pot, xl, bar_yaw, f_fil, rho, fdt, sway, D, meas.q_dot)
             diag.update(d2)
             if robots:
                 vm, rerr = self._robot_cmd(rp, self._path_gamma(rp), rp["theta_dot"])
@@ -930,10 +943,21 @@ class FormationController:
             events.append(("reference_clipped", f"{stage} bar reference z = {z:.3f} m clipped at the floor "
                            f"{self._z_floor:.3f} m at t={t:.3f} s (controller.floor; reported once)"))
 
-    def _navigation(self, t, q, f, model, pot, xl, bar_yaw, f_fil, rho, dt, sway=None, D=None):
+    def _d_feedforward(self, f, q_dot, dt: float) -> float:
+        """−δ̂ (m/s), the d row's disturbance feed-forward (``controller.d_observer_tau``,
+        :mod:`barlift.controller.disturbance`) from the measured UAV velocities q_dot (8,) and
+        the last navigation command; 0 when off or without measured velocities."""
+        if self.p.d_observer_tau <= 0.0 or q_dot is None:
+            return 0.0
+        J_d = f.J_d
+        cmd = float(J_d @ self._v_prev) if self._v_prev is not None else float(J_d @ q_dot)
+        return -self.d_obs.update(dt, float(J_d @ np.asarray(q_dot, float)), cmd)
+
+    def _navigation(self, t, q, f, model, pot, xl, bar_yaw, f_fil, rho, dt, sway=None, D=None, q_dot=None):
         """Navigation law (19) (:func:`_nav_core`) at t (s) with the measured bar centre xl and yaw,
         tracking the bar reference D (4, 3) (default: the trajectory at t); model = (J, X) of
-        :func:`_model` (f and the bar model are views of them)."""
+        :func:`_model` (f and the bar model are views of them); q_dot (8,) the measured UAV
+        velocities (the d-rate disturbance feed-forward, :meth:`_d_feedforward`)."""
         p = self.p
         if f_fil is not None:
             g1_t = ns.weight_error(float(f_fil[0]), float(f_fil[1]), rho, p.k_gamma1[0], p.k_gamma1[1])
@@ -943,10 +967,11 @@ class FormationController:
         if D is None:
             D = self.traj.evaluate(t)
         paper = p.projector == "paper"
+        d_ff = self._d_feedforward(f, q_dot, dt)
         J, b, contrib, vk, out = _nav_core(
             D, math.hypot(D[1, 0], D[1, 1]), self._vhat, self._psi_prev, 0.5 * self.d_ref, q, xl, bar_yaw, f.d,
             *model, pot.J_V, pot.V, pot.A_V, g1_t, g1_dot_star, self._zero5 if sway is None else sway,
-            sway is not None, self._K, p.d_band == "constraint", paper)
+            sway is not None, self._K, p.d_band == "constraint", paper, d_ff)
         o = out.tolist()
         r1 = int(o[28])
         r2, r3 = r1 + 3, r1 + 6
@@ -961,7 +986,8 @@ class FormationController:
             reference_velocity=D[1].tolist(),
             uav_reference=[o[22:25], o[25:28]],
         )
-        return res.v, status, dict(tasks=tasks, nav=res, psi_ref=o[18:20], gamma2_ref=o[16])
+        self._v_prev = np.array(res.v, float)
+        return res.v, status, dict(tasks=tasks, nav=res, psi_ref=o[18:20], gamma2_ref=o[16], d_feedforward=d_ff)
 
     def _swing_damping(self, f, bar, meas: Measurement, dt: float) -> np.ndarray:
         """Anti-sway term (2,) m/s of the landing x-y rows: c·h·(sin α + τ_s cos α·α̇)·e⊥, with

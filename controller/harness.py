@@ -327,7 +327,7 @@ def run_harness(
         wvec = windf(t) if windf is not None else np.zeros(3)
         bs = model.step(q, qdot, dt if k else 0.0, wvec, qm)
         P, Vo = obst(t) if obst is not None else (None, None)
-        meas = Measurement(t=t, q=q.copy(), qm=None if qm is None else qm.copy(),
+        meas = Measurement(t=t, q=q.copy(), q_dot=qdot.copy(), qm=None if qm is None else qm.copy(),
                            qm_dot=None if qm is None else qm_dot.copy(), obstacles=P, obstacle_velocities=Vo)
         if payload_measured:
             meas.bar_center = bs["bar_center"]
