@@ -79,7 +79,11 @@ class QuadCascadeParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True
 
     k_v: Annotated[Vec3Pos, Meta(description="velocity P gains (forward, lateral, up), 1/s")] = _v3([2.2, 2.2, 3.0])
     k_vi: Annotated[Vec3NonNeg, Meta(description="velocity I gains (world x, y, z), 1/s^2")] = _v3([2.0, 2.0, 3.0])
-    i_max: Annotated[Vec3NonNeg, Meta(description="velocity integrator limits (world), m/s^2")] = _v3([4.0, 4.0, 6.0])
+    #: 6 m/s² horizontally (was 4): in an 8 m/s wind the quad's own drag (2·8 + ½·1.151·0.25·8²
+    #: ≈ 25 N) and the cable's share of the bar's drag need ≈ 4 m/s² of the 8 kg vehicle, and the
+    #: x-y integrators sat on a 4 m/s² bound (0.34 m/s steady shortfall, the bar 7 m RMS off its
+    #: eight); 6 m/s² ≈ g·tan 0.55 rad stays inside the 0.6 rad tilt limit
+    i_max: Annotated[Vec3NonNeg, Meta(description="velocity integrator limits (world), m/s^2")] = _v3([6.0, 6.0, 6.0])
     i_band: Annotated[Vec3Pos, Meta(description="velocity error clamp of the integrators (world), m/s")] = _v3(
         [0.5, 0.5, 0.5]
     )

@@ -32,6 +32,14 @@ frequencies: the steady and slow (below 1/τ) part of the disturbance no longer 
 approximately) removes most of the turbulence's content (Dryden at 14 m, L_u ≈ 90 m, 5–8 m/s:
 its spectrum falls off above V/L ≈ 0.06–0.09 rad/s).
 
+**Centring.** The vehicles' transients (the start, the avoidance manoeuvres) are followed only
+approximately by G_n, and what the estimate gets wrong there still moves d, which the flat band
+law then holds wherever it is (in the paper run: d from 4.0 to 4.7 m in the first 10 s). A weak
+pull k_c (d_ref − d) to the band's centre (``controller.d_centering`` = 0.05/s, 20 s: slow beside
+the band law's 0.375/s) is added to the d row with −δ̂; it alone would leave a steady
+disturbance δ̄ an offset δ̄/k_c (0.34 m for the 0.017 m/s of the 8 m/s crosswind), the observer
+removes that.
+
 Inputs of :meth:`DRateObserver.update`: dt (s), the measured rate ḋ_m (m/s) and the commanded
 rate J_d v_c of the previous step (m/s). Output: δ̂ (m/s).
 """

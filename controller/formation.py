@@ -214,6 +214,12 @@ class ControllerParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True)
     #: that steady wind and slow turbulence no longer walk d to its band's edge. 0 = off (paper)
     d_observer_tau: Annotated[float, Meta(ge=0.0, description="τ: filter of the d-rate disturbance estimate, s (0 = off, paper)")] = 2.0
     d_observer_lag: Annotated[float, Meta(ge=0.0, description="τ_v: the vehicles' nominal velocity lag in the d-rate observer, s")] = 0.8
+    #: weak pull of d to the band's centre d_ref = (d_min + d_max)/2 in navigation and rendezvous,
+    #: k_c (d_ref − d) added to the d row: the band law is flat inside the band, so what the
+    #: observer does not cancel (the vehicles' transients, which its nominal lag models only
+    #: approximately) would still walk d to an edge; 1/k_c = 20 s is slow beside the band law's
+    #: slope (0.375/s) and the other tasks. 0 = off (paper)
+    d_centering: Annotated[float, Meta(ge=0.0, description="k_c: pull of d to the band's centre, 1/s (0 = off, paper)")] = 0.05
     #: "family" (default): the typed defaults above, one set that serves every campaign family
     #: (README "Terms beyond the paper's law"); "paper": the paper's literal law (19)/(20) —
     #: every term beyond it off, whatever the fields say (:meth:`literal`)
@@ -246,7 +252,7 @@ class ControllerParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True)
         wind/load feed-forward. The gains, the trajectory, the rendezvous and the floor stay."""
         return msgspec.structs.replace(
             self, d_margin=0.0, d_band="task", a_l_gain=1.0, sway_damping=[0.0] * 5, sway_lead=0.0, sway_washout=0.0,
-            d_observer_tau=0.0)
+            d_observer_tau=0.0, d_centering=0.0)
 
     def rho(self, t: float) -> float:
         """UAV 1's weight share ρ at time t (s)."""
@@ -944,14 +950,16 @@ class FormationController:
                            f"{self._z_floor:.3f} m at t={t:.3f} s (controller.floor; reported once)"))
 
     def _d_feedforward(self, f, q_dot, dt: float) -> float:
-        """−δ̂ (m/s), the d row's disturbance feed-forward (``controller.d_observer_tau``,
+        """k_c (d_ref − d) − δ̂ (m/s) added to the d row: the pull to the band's centre
+        (``controller.d_centering``) and the disturbance feed-forward (``controller.d_observer_tau``,
         :mod:`barlift.controller.disturbance`) from the measured UAV velocities q_dot (8,) and
-        the last navigation command; 0 when off or without measured velocities."""
+        the last navigation command (0 when off or without measured velocities)."""
+        ff = self.p.d_centering * (self.d_ref - f.d)
         if self.p.d_observer_tau <= 0.0 or q_dot is None:
-            return 0.0
+            return ff
         J_d = f.J_d
         cmd = float(J_d @ self._v_prev) if self._v_prev is not None else float(J_d @ q_dot)
-        return -self.d_obs.update(dt, float(J_d @ np.asarray(q_dot, float)), cmd)
+        return ff - self.d_obs.update(dt, float(J_d @ np.asarray(q_dot, float)), cmd)
 
     def _navigation(self, t, q, f, model, pot, xl, bar_yaw, f_fil, rho, dt, sway=None, D=None, q_dot=None):
         """Navigation law (19) (:func:`_nav_core`) at t (s) with the measured bar centre xl and yaw,

@@ -15,7 +15,8 @@ from barlift.controller.harness import HangingBar, HangingBarParams, run_harness
 #: typed defaults — and each extra term on its own: the family's extra terms (d margin, A_ℓ gain
 #: 0, anti-sway, d-rate feed-forward, README "Terms beyond the paper's law") are off unless a
 #: test sets them
-_LAW = dict(d_margin=0.0, a_l_gain=1.0, sway_damping=[0.0] * 5, sway_washout=0.0, d_observer_tau=0.0)
+_LAW = dict(d_margin=0.0, a_l_gain=1.0, sway_damping=[0.0] * 5, sway_washout=0.0, d_observer_tau=0.0,
+            d_centering=0.0)
 
 
 def _cp(**kw) -> ControllerParams:

@@ -130,8 +130,9 @@ def _meas(t: float) -> Measurement:
 def test_paper_law_switch_gives_the_literal_law():
     """``controller.law = "paper"``: every term beyond (19) off, whatever the fields say — the same
     commands as the explicit literal parameters (d margin 0, d band "task", A_ℓ gain 1, no
-    anti-sway); the family defaults differ from it."""
-    literal = ControllerParams(d_margin=0.0, d_band="task", a_l_gain=1.0, sway_damping=[0.0] * 5, sway_washout=0.0)
+    anti-sway, no d-rate feed-forward or centring); the family defaults differ from it."""
+    literal = ControllerParams(d_margin=0.0, d_band="task", a_l_gain=1.0, sway_damping=[0.0] * 5, sway_washout=0.0,
+                               d_observer_tau=0.0, d_centering=0.0)
     family = ControllerParams()
     paper = ControllerParams(law="paper", d_margin=0.4, sway_damping=[2.0] * 5)
     outs = {}
@@ -142,6 +143,7 @@ def test_paper_law_switch_gives_the_literal_law():
     assert not np.allclose(outs["family"], outs["literal"])
     eff = FormationController(paper, LandingParams(swing_damping=1.0, swing_lead=0.8, swing_washout=4.0))
     assert (eff.p.d_margin, eff.p.d_band, eff.p.a_l_gain, eff.p.sway_damping) == (0.0, "task", 1.0, [0.0] * 5)
+    assert (eff.p.d_observer_tau, eff.p.d_centering) == (0.0, 0.0)
     assert (eff.L.swing_damping, eff.L.swing_lead, eff.L.swing_washout) == (0.0, 0.0, 0.0)
 
 

@@ -6,7 +6,8 @@ and weight — a steady differential error along the UAV line plus a slow (0.1 r
 spectrum's range at 14 m) oscillating one. The band law alone (ḋ = 0 inside the band, 0.5
 tanh(0.75 d̃) outside) lets the steady part walk d to the band's edge and beyond (its balance:
 0.5 tanh(0.75 d̃) = 0.15 m/s, d̃ ≈ 0.41 m past 4.75 m: d ≈ 5.16 m); with the feed-forward the
-steady part is cancelled and the slow part cut by 1 − Q: d stays in [3, 5] m.
+steady part is cancelled and the slow part cut by 1 − Q (and pulled back by the weak centring
+k_c (d_ref − d)): d stays in [3, 5] m.
 """
 
 from __future__ import annotations
@@ -32,9 +33,9 @@ def _vtilde(t: float, q: np.ndarray) -> np.ndarray:
     return np.concatenate([a * u, [0.0], -a * u, [0.0]])
 
 
-def _run(tau: float) -> dict:
+def _run(tau: float, kc: float) -> dict:
     # the harness plant follows its command without lag: the observer's nominal lag is 0
-    p = ControllerParams(trajectory=HOVER, d_observer_tau=tau, d_observer_lag=0.0)
+    p = ControllerParams(trajectory=HOVER, d_observer_tau=tau, d_centering=kc, d_observer_lag=0.0)
     return run_harness(p, duration=40.0, obstacles=None, wind=None, robots=False, velocity_error=_vtilde)
 
 
@@ -52,7 +53,7 @@ def test_observer_estimates_a_steady_rate_disturbance():
 
 
 def test_d_feedforward_keeps_d_in_band_under_a_differential_tracking_error():
-    off, on = _run(0.0), _run(2.0)
+    off, on = _run(0.0, 0.0), _run(2.0, ControllerParams().d_centering)
     assert off["d"].max() > 5.05  # the band law alone: d pushed out (≈ 5.16 m)
     assert 3.0 <= on["d"].min() and on["d"].max() <= 5.0
     # the steady part is gone: d settles where the start left it, within the oscillating part's
