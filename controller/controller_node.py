@@ -61,7 +61,7 @@ from barlift.bus.messages import (
 from barlift.bus.node import Node
 from barlift.controller import tasks as tk
 from barlift.controller.formation import ControllerParams, FormationController, LandingParams, Measurement
-from barlift.controller.supervisor import FAILSAFE, IDLE, LANDING, NAVIGATION, SETTLED
+from barlift.controller.supervisor import FAILSAFE, IDLE, LANDING, NAVIGATION, RENDEZVOUS, SETTLED
 from barlift.sims.paths import PlanarPathParams
 
 UAV_TOPICS = ("uav/1/state", "uav/2/state")
@@ -324,8 +324,9 @@ class ControllerNode(Node):
         stage = self.ctl.stage
         why = None
         if cmd.command == "land":
-            if self.held or stage != NAVIGATION:
-                why = f"the controller is in stage '{'hold' if self.held else stage}' (landing starts from navigation)"
+            if self.held or stage not in (NAVIGATION, RENDEZVOUS):
+                why = (f"the controller is in stage '{'hold' if self.held else stage}' "
+                       "(landing starts from navigation or rendezvous)")
             elif inputs.get("ugv/1/state") is None or inputs.get("ugv/2/state") is None:
                 why = "no robot states (landing needs ugv/1/state and ugv/2/state)"
             else:
