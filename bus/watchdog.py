@@ -12,6 +12,12 @@ passed without progress:
 - a node **hung** inside ``step`` (its current call has run longer than ``timeout``; its first
   call, which may load code, ``first_step``), with the inputs the other nodes wait for from it;
 - a **silent** process: no heartbeat for ``timeout`` (a process that holds the GIL or is stopped);
+- on a loaded machine a process may be starved of CPU for seconds: the wall time of the hung and
+  silent rules is reduced by the run-queue wait the caller reports (``waited``,
+  :mod:`barlift.bus.runqueue`): time the process's threads were runnable but had no CPU does
+  not count as time without progress (a deadlocked, blocked or stopped process does not wait on
+  a run queue; a busy loop runs), so a starved node is not declared dead and a real hang is
+  still named, after ``timeout`` of the CPU time it could have had;
 - a lockstep **stall**: no node stepped for ``timeout`` while every unfinished node waits for
   an input and the pacing (``--rt-factor``) does not hold them back: each waiting node with the
   input and stamp it waits for, and, when its producer already produced that stamp, that the
@@ -22,6 +28,8 @@ Pure bookkeeping over snapshots and times given by the caller (no clock, no I/O)
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable
 
 
 def heartbeat_period(timeout: float) -> float:
@@ -49,30 +57,39 @@ class Watchdog:
         self.culprits: list[str] = []
 
     def check(self, now: float, health: dict[str, dict], silent: dict[str, tuple[float, list[str], bool]] | None = None,
-              held_until: float | None = None) -> str | None:
+              held_until: float | None = None, waited: Callable[[str, float], float] | None = None) -> str | None:
         """A verdict (the reason the run must stop), or None while every node makes progress.
 
         ``now``: wall time (s, any clock, the one of ``silent`` and ``held_until``);
         ``health``: node -> snapshot (:meth:`ProcessEngine.health`; ``busy`` brought up to ``now``);
         ``silent``: process -> (seconds since its last heartbeat or since the start, its nodes,
         whether it was ever heard: if not, it may still be starting, and ``first_step`` applies); ``held_until``: the wall time until which pacing holds the
-        slowest node back (no stall before it + timeout)."""
+        slowest node back (no stall before it + timeout); ``waited(name, window)``: the run-queue
+        wait (s) of the process of node or process ``name`` in the last ``window`` s (None: 0)."""
         tick = self.plan.tick
         live = {n: h for n, h in health.items() if not h.get("done")}
-        hung = sorted((n for n, h in live.items()
-                       if h.get("busy", 0.0) > (self.timeout if h.get("steps") else self.first_step)),
+
+        def starved(name: str, window: float) -> float:
+            return waited(name, window) if waited is not None and window > 0.0 else 0.0
+
+        wait = {n: starved(n, h.get("busy", 0.0)) for n, h in live.items()
+                if h.get("busy", 0.0) > (self.timeout if h.get("steps") else self.first_step)}
+        hung = sorted((n for n, w in wait.items()
+                       if live[n]["busy"] - w > (self.timeout if live[n].get("steps") else self.first_step)),
                       key=lambda n: -live[n]["busy"])
         if hung:
             self.culprits = hung
             parts = [f"node {n} hung: its step from t = {live[n]['t'] * tick:.3f} s has not returned for "
-                     f"{live[n]['busy']:.2f} s" for n in hung]
+                     f"{live[n]['busy']:.2f} s" + (f" ({wait[n]:.2f} s of it waiting for a CPU)" if wait[n] >= 0.01 else "")
+                     for n in hung]
             waits = self._waits(live, only_from=set(hung))
             return "; ".join(parts) + (f" ({waits})" if waits else "")
         for proc, (age, nodes, heard) in sorted((silent or {}).items()):
-            if age > (self.timeout if heard else self.first_step):
+            bound = self.timeout if heard else self.first_step
+            if age > bound and age - (w := starved(proc, age)) > bound:
                 self.culprits = list(nodes)
                 return (f"node {', '.join(nodes)} silent: process {proc} sent no heartbeat for {age:.2f} s "
-                        f"(alive but not running)")
+                        f"(alive but not running" + (f"; {w:.2f} s of it waiting for a CPU)" if w >= 0.01 else ")"))
         if not self.lockstep or not live or not all(h.get("waits") for h in live.values()):
             # a node inside its step is not stalled (the hung rule watches it), and a node that
             # could step but has not is slow (its thread is busy elsewhere), not stalled

@@ -40,6 +40,7 @@ import barlift
 from barlift.bus import codec
 from barlift.bus.engine import Abort, LocalTransport, ProcessEngine
 from barlift.bus.messages import RunEvent, RunMeta
+from barlift.bus.runqueue import RunQueueWait
 from barlift.bus.session import key
 from barlift.bus.watchdog import Watchdog
 from barlift.bus.zenoh_transport import Barrier, ZenohTransport
@@ -429,6 +430,7 @@ class Launcher:
         self._live_commands(lambda data: engine.deliver("controller/command", None, data))
         prog = Progress(self.sc.run.duration, self.quiet)
         dog = self._watchdog()
+        rq = RunQueueWait()  # CPU starvation is not a hang (bus/runqueue.py)
         failure: list[BaseException] = []
 
         def run_engine():
@@ -446,7 +448,10 @@ class Launcher:
                     engine.abort(self._stop_reason)
                 if engine.started_at is not None and th.is_alive():
                     health = engine.health()
-                    verdict = dog.check(time.monotonic(), health, held_until=self._held_until(engine.started_at, health))
+                    now = time.monotonic()
+                    rq.sample(LAUNCHER, os.getpid(), now)
+                    verdict = dog.check(now, health, held_until=self._held_until(engine.started_at, health),
+                                        waited=lambda _name, window, now=now: rq.waited(LAUNCHER, window, now))
                     if verdict:
                         detected = time.time()
                         engine.abort(verdict)
@@ -527,6 +532,7 @@ class _MultiProcessRun:
         #: process -> (time.monotonic() of its last heartbeat, its health snapshot)
         self.health_rx: dict[str, tuple[float, dict]] = {}
         self.watchdog = launcher._watchdog()
+        self.runqueue = RunQueueWait()  # CPU starvation of local processes is not a hang
         self.t_go: float | None = None
         self.realtime = launcher.mode == "realtime"
         #: realtime: nodes whose loss was handled (the run goes on in failsafe), and since when
@@ -880,7 +886,16 @@ class _MultiProcessRun:
         if self.engine is not None and LAUNCHER not in self.done:
             health.update(self.engine.health())
         health = {n: h for n, h in health.items() if n not in self.handled}
-        return self.watchdog.check(now, health, silent, self.L._held_until(self.t_go, health))
+        rq = self.runqueue
+        for proc in silent:
+            c = self.children.get(proc)
+            rq.sample(proc, getattr(c, "pid", None), now)
+        rq.sample(LAUNCHER, os.getpid(), now)
+
+        def waited(name: str, window: float) -> float:  # name: a process, or a node of one
+            return rq.waited(self.node_proc.get(name, name), window, now)
+
+        return self.watchdog.check(now, health, silent, self.L._held_until(self.t_go, health), waited)
 
     def _exit_tails(self, lost: list[str]) -> str:
         """The output of the processes of ``lost`` nodes that have exited (after a short grace

@@ -9,6 +9,7 @@ reads back with the mcap library up to the last complete step.
 
 from __future__ import annotations
 
+import re
 import time
 from pathlib import Path
 
@@ -51,7 +52,10 @@ def test_a_hung_node_stops_the_run_naming_it(tmp_path, monkeypatch, how, inproc)
     expect = "plant is held: its process is inside pd's step" if inproc else "plant waits for toy/force @ 1.010 s from pd"
     assert expect in res.reason, res.reason
     assert hung_at > t_start
-    assert res.detected_at - hung_at <= BOUND, (res.detected_at - hung_at, res.reason)
+    # time the hung thread spent runnable without a CPU (a loaded machine) is not counted as
+    # time without progress (bus/runqueue.py): the verdict comes that much later, and says so
+    starved = re.search(r"\(([0-9.]+) s of it waiting for a CPU\)", res.reason)
+    assert res.detected_at - hung_at <= BOUND + (float(starved[1]) if starved else 0.0), (res.detected_at - hung_at, res.reason)
     rec = read_json(path)  # the file is finished and readable
     lost = [e for e in rec["run/events"] if e["kind"] == "node_lost"]
     assert [e["node"] for e in lost] == ["pd"] and "hung" in lost[0]["detail"]
@@ -145,6 +149,14 @@ def test_watchdog_rules_on_snapshots():
     assert dog.check(10.0, snap) is None and dog.check(10.9, snap) is None
     v = dog.check(11.1, snap)
     assert "node plant waits for toy/force @ 0.500 s, which pd produced" in v and dog.culprits == ["plant"]
+    # CPU starvation is not a hang: the run-queue wait of the window is not counted
+    dog = Watchdog(plan, timeout=1.0)
+    busy = {"plant": h(10, 5), "pd": h(10, 1, busy=3.0)}
+    assert dog.check(0.0, busy, waited=lambda name, window: 2.5 if name == "pd" else 0.0) is None
+    v = dog.check(0.0, busy, waited=lambda name, window: 1.5)
+    assert "node pd hung" in v and "(1.50 s of it waiting for a CPU)" in v
+    assert dog.check(0.0, {}, {"w": (3.0, ["pd"], True)}, waited=lambda name, window: 2.5) is None
+    assert "node pd silent" in dog.check(0.0, {}, {"w": (3.0, ["pd"], True)}, waited=lambda name, window: 0.5)
     # pacing (--rt-factor) holding the nodes back is not a stall
     dog = Watchdog(plan, timeout=1.0)
     assert dog.check(0.0, snap) is None and dog.check(5.0, snap, held_until=4.5) is None
