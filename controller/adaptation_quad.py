@@ -27,8 +27,11 @@ motor lag (≈ 55° phase margin), attitude ≈ 6 rad/s, velocity PI ≈ 1.4 rad
 velocity error fed to the integrators is clamped to ``i_band`` so a large command step winds
 them up little (less overshoot), while they still remove a steady load or wind.
 
-Options for a slung load set down on stiff cables (defaults = the behaviour above;
-``scenarios/paper-quad.toml`` sets them, tests/test_quad.py measures them):
+Options for a slung load set down on stiff cables, all on by default (issue 14: one set of
+defaults per vehicle for every campaign family; the values and why: README "Terms beyond the
+paper's law"; tests/test_quad.py measures them; ``load_observer_tau = 0``,
+``moment_feedforward = false``, ``ref_tau_h = 0``, ``load_hint = "world"`` give the plain
+cascade above):
 
 - ``load_observer_tau`` > 0: external-force observer. The residual of the translational
   dynamics m a − T R ẑ_b + m g ẑ (measured acceleration, thrust 4 k_T Ω̄² from the measured mean
@@ -76,7 +79,11 @@ class QuadCascadeParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True
 
     k_v: Annotated[Vec3Pos, Meta(description="velocity P gains (forward, lateral, up), 1/s")] = _v3([2.2, 2.2, 3.0])
     k_vi: Annotated[Vec3NonNeg, Meta(description="velocity I gains (world x, y, z), 1/s^2")] = _v3([2.0, 2.0, 3.0])
-    i_max: Annotated[Vec3NonNeg, Meta(description="velocity integrator limits (world), m/s^2")] = _v3([4.0, 4.0, 6.0])
+    #: 6 m/s² horizontally (was 4): in an 8 m/s wind the quad's own drag (2·8 + ½·1.151·0.25·8²
+    #: ≈ 25 N) and the cable's share of the bar's drag need ≈ 4 m/s² of the 8 kg vehicle, and the
+    #: x-y integrators sat on a 4 m/s² bound (0.34 m/s steady shortfall, the bar 7 m RMS off its
+    #: eight); 6 m/s² ≈ g·tan 0.55 rad stays inside the 0.6 rad tilt limit
+    i_max: Annotated[Vec3NonNeg, Meta(description="velocity integrator limits (world), m/s^2")] = _v3([6.0, 6.0, 6.0])
     i_band: Annotated[Vec3Pos, Meta(description="velocity error clamp of the integrators (world), m/s")] = _v3(
         [0.5, 0.5, 0.5]
     )
@@ -92,7 +99,7 @@ class QuadCascadeParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True
     drag_feedforward: Annotated[bool, Meta(description="feed forward the drag of the commanded velocity")] = True
     load_observer_tau: Annotated[
         float, Meta(ge=0.0, description="time constant of the external-force observer, s (0 = off: the f_ext hint as given)")
-    ] = 0.0
+    ] = 0.1
     load_observer_axes: Annotated[
         Literal["vertical", "all"],
         Meta(description="axes the observer replaces the f_ext hint on: 'vertical' (z) or 'all' (x, y, z)"),
@@ -103,13 +110,13 @@ class QuadCascadeParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True
     load_hint: Annotated[
         Literal["world", "heading"],
         Meta(description="horizontal part of the f_ext hint: 'world' (as given) or 'heading' (turns with the yaw)"),
-    ] = "world"
+    ] = "heading"
     moment_feedforward: Annotated[
         bool, Meta(description="feed the moment of the external force about the g.c. forward into the rate loop")
-    ] = False
+    ] = True
     ref_tau_h: Annotated[
         float, Meta(ge=0.0, description="time constant of the horizontal reference model seen by the integrators, s (0 = raw command)")
-    ] = 0.0
+    ] = 0.8
 
     def __post_init__(self):
         if self.thrust_min >= self.thrust_max:
