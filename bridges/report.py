@@ -20,6 +20,11 @@ recorded samples (the recorder samples every topic uniformly):
 - ``final_bar_error_xy`` / ``final_bar_error_z``: last ``payload/state`` bar centre vs the
   robots' midpoint (last ``ugv/j/state``) in x-y, and its z minus the landing height (the
   robots' mean ``platform_height``).
+- ``bar_ground_contacts`` / ``bar_body_contacts``: payload exchange periods that ended with a
+  bar point on the ground / inside a robot's body (the counters of the last ``payload/state``,
+  :mod:`barlift.sims.robot_body`); 0 for a clean landing. ``settled_slip_xy``: largest x-y
+  displacement of the bar centre relative to the robots' midpoint after settling (m; the bar
+  dragged on its platforms shows here).
 - ``d_band_fraction``: fraction of the navigation-stage samples with d in [d_min, d_max]
   (``controller/status`` d; band from ``run/meta``'s scenario ``controller.d_min/d_max`` if
   given, else [3, 5] m); ``d_nav_min``/``d_nav_max``.
@@ -109,6 +114,8 @@ class _Payload(msgspec.Struct):
     t: float
     bar_center: list[float]
     bar_ends: list[list[float]]
+    ground_contacts: int = 0
+    body_contacts: int = 0
 
 
 class _Ugv(msgspec.Struct):
@@ -403,7 +410,8 @@ def _fill(rec: Recording, raw: dict, ns: dict) -> None:
                             "h": np.array([m.platform_height for m in msgs], dtype=float)}
         elif kind == "payload":
             rec.payload = {"t": t, "center": _arr([m.bar_center for m in msgs], 3),
-                           "ends": np.asarray([m.bar_ends for m in msgs], dtype=float)}
+                           "ends": np.asarray([m.bar_ends for m in msgs], dtype=float),
+                           "contacts": (msgs[-1].ground_contacts, msgs[-1].body_contacts) if msgs else (0, 0)}
         elif kind == "status":
             st = {"t": t, "stage": np.array([m.stage for m in msgs]), "V": np.array([m.V for m in msgs]),
                   "d": np.array([m.d for m in msgs]), "rho": np.array([m.rho for m in msgs]),
@@ -516,6 +524,21 @@ def _interp(t_src: np.ndarray, x: np.ndarray, t_dst: np.ndarray) -> np.ndarray:
     return np.stack([np.interp(t_dst, t_src, x[:, a]) for a in range(x.shape[1])], axis=1)
 
 
+def _settled_slip(rec: Recording, t_settled: float | None) -> float | None:
+    """Largest x-y displacement (m) of the bar centre relative to the robots' midpoint from
+    the settled time to the end (None if not settled): 0 for a bar carried without slipping."""
+    if t_settled is None or not rec.ugv:
+        return None
+    tp, c = rec.payload["t"], rec.payload["center"]
+    k = tp >= t_settled
+    if not k.any():
+        return None
+    ids = sorted(rec.ugv)
+    mid = np.mean([_interp(rec.ugv[j]["t"], rec.ugv[j]["pos"], tp[k]) for j in ids], axis=0)
+    rel = c[k, :2] - mid
+    return _f(np.max(np.linalg.norm(rel - rel[0], axis=1)))
+
+
 def metrics_of(rec: Recording) -> dict:
     """Metrics of a loaded :class:`Recording` (see the module docstring); JSON-ready."""
     st = rec.status
@@ -538,6 +561,12 @@ def metrics_of(rec: Recording) -> dict:
     m["final_bar_error_xy"] = _f(np.hypot(c[0] - mid[0], c[1] - mid[1]))
     m["final_bar_error_z"] = _f(c[2] - h_r)
     m["landing_height"] = _f(h_r)
+
+    # bar contacts the payload does not resist (sims/robot_body.py) and slip once settled
+    g_n, b_n = rec.payload.get("contacts", (0, 0))
+    m["bar_ground_contacts"] = int(g_n)
+    m["bar_body_contacts"] = int(b_n)
+    m["settled_slip_xy"] = _settled_slip(rec, m["settled_time"])
 
     # UAV distance band over the navigation stage
     lo, hi = _band(rec)
@@ -623,6 +652,7 @@ def metrics_of(rec: Recording) -> dict:
 METRIC_NAMES = frozenset((
     "truncated", "duration", "final_stage", "first_avoidance_time", "rho_change_time", "stage_switch_time",
     "touchdown_time", "settled_time", "final_bar_error_xy", "final_bar_error_z", "landing_height", "d_band",
+    "bar_ground_contacts", "bar_body_contacts", "settled_slip_xy",
     "d_band_fraction", "d_nav_min", "d_nav_max", "V_max", "V_max_time", "avoidance_windows", "bar_rms_outside",
     "bar_rms_inside", "bar_yaw_rms", "obstacles", "wind_window",
 ))

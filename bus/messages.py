@@ -98,6 +98,10 @@ class PayloadState(Msg):
     cable_force: Pair3
     contact_force: Pair
     in_contact: PairBool
+    #: exchange periods so far with a bar point on the ground / inside a robot's body
+    #: (sims/robot_body.py; the report's bar_ground_contacts, bar_body_contacts)
+    ground_contacts: int = 0
+    body_contacts: int = 0
 
 
 class PayloadCables(Msg):

@@ -219,7 +219,7 @@ class ControllerNode(Node):
 
     #: event kind -> the supervisor's time of that transition (the event's ``at``)
     _EVENT_AT = {"stage_switch": "t_switch", "touchdown": "t_touchdown", "settled": "t_settled",
-                 "failsafe": "t_failsafe"}
+                 "failsafe": "t_failsafe", "settle_lost": "t_settle_lost"}
 
     def _event_at(self, kind: str) -> float | None:
         v = getattr(self.ctl.sup, self._EVENT_AT.get(kind, ""), None)

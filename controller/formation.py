@@ -70,6 +70,7 @@ import numpy as np
 from msgspec import Meta
 from numba import njit
 
+from barlift.controller import landing as lg
 from barlift.controller import nullspace as ns
 from barlift.controller import tasks as tk
 from barlift.controller.scripted import ScriptedParams
@@ -258,6 +259,34 @@ class LandingParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     swing_damping: Annotated[float, Meta(ge=0.0, description="c: suspension velocity per metre of lateral bar swing h sin α in landing and touchdown, 1/s (0 = paper)")] = 0.0
     swing_lead: Annotated[float, Meta(ge=0.0, description="τ_s: lead of the swing-damping term on the swing rate (≈ the UAVs' velocity lag), s")] = 0.0
     swing_washout: Annotated[float, Meta(ge=0.0, description="τ_w: washout (high-pass) time constant of the swing-damping term, s (0 = none)")] = 0.0
+    # -- landing guard (controller/landing.py, issue 14): funnel, descent bound, go-around ------
+    #: the funnel, the descent-rate bound and the go-around of :mod:`barlift.controller.landing`
+    #: (false: the bar-height reference is the paper's z_m, which a high switch drives down at
+    #: more than 1 m/s)
+    funnel: bool = True
+    clearance: Annotated[float, Meta(gt=0.0, description="h_c: the bar comes below h_r + h_c only when aligned, m")] = 0.5
+    touchdown_yaw: Annotated[float, Meta(gt=0.0, description="aligned: bar yaw within this of the robots' line, rad")] = 0.1
+    touchdown_swing: Annotated[float, Meta(gt=0.0, description="aligned: swing amplitude below this, m")] = 0.1
+    funnel_slope: Annotated[float, Meta(ge=0.0, description="s: funnel height per metre of misplacement of a bar end, m/m")] = 1.0
+    max_descent_rate: Annotated[float, Meta(gt=0.0, description="the bar-height reference descends at most this fast, m/s")] = 0.3
+    final_descent_rate: Annotated[float, Meta(gt=0.0, description="slowest descent toward the funnel floor, m/s")] = 0.05
+    funnel_tau: Annotated[float, Meta(ge=0.0, description="descent speed ≤ (distance to the funnel floor)/τ, s (0 = off)")] = 2.0
+    climb_rate: Annotated[float, Meta(gt=0.0, description="the reference climbs (funnel, go-around) at most this fast, m/s")] = 0.3
+    go_around_factor: Annotated[float, Meta(ge=1.0, description="final descent aborted beyond this × the touchdown tolerances")] = 2.0
+    go_around_height: Annotated[float, Meta(gt=0.0, description="go-around / hold height of the bar above h_r, m")] = 1.0
+    realign_time: Annotated[float, Meta(ge=0.0, description="aligned this long after a go-around before a new approach, s")] = 1.0
+    max_go_arounds: Annotated[int, Meta(ge=0, description="go-arounds before the landing is held (outcome incomplete)")] = 3
+    platform_timeout: Annotated[float, Meta(gt=0.0, description="a robot state older than this is a lost platform, s")] = 0.5
+    #: settled stage: "unload" — each UAV descends while its measured cable force exceeds
+    #: ``unload_fraction`` of the bar weight and ``unload_depth`` further, and the UAV distance d
+    #: is held at its value at settling (the bar's weight stays on the platforms, see
+    #: FormationController._unload); "hold" — the UAVs hold the height they had at settling
+    #: (the earlier behaviour: the robots' motion reloads a taut cable).
+    settled_mode: Literal["unload", "hold"] = "unload"
+    unload_fraction: Annotated[float, Meta(gt=0.0, lt=0.5, description="settled: cable force target, share of the bar weight")] = 0.05
+    unload_depth: Annotated[float, Meta(ge=0.0, description="settled: the UAVs go on this far below where their cable went slack, m")] = 0.3
+    unload_rate: Annotated[float, Meta(gt=0.0, description="settled: UAV descent rate while unloading, m/s")] = 0.1
+    settle_break_time: Annotated[float, Meta(gt=0.0, description="settled: a contact below the share this long breaks the settle, s")] = 0.1
 
 
 # ----------------------------------------------------------------------------------------------
@@ -270,7 +299,8 @@ class Measurement:
     alpha_dot (rad, rad/s), forces (2,) ‖F_i‖ N, contact (2,) bool, contact_force (2,) N.
     bar_end_velocities (2, 3) m/s and q_dot (8,) [UAV velocities m/s, yaw rates rad/s]: the
     rate of the anti-sway offset (``controller.sway_lead``; without them the lead is off).
-    Robots: qm (4,) control points m, qm_dot (4,) m/s. Obstacles: (N, 3) m, (N, 3) m/s.
+    Robots: qm (4,) control points m, qm_dot (4,) m/s, qm_age (s) age of the older robot
+    state (the landing guard's lost-platform test). Obstacles: (N, 3) m, (N, 3) m/s.
     """
 
     t: float
@@ -288,6 +318,7 @@ class Measurement:
     contact_force: tuple[float, float] | None = None
     qm: np.ndarray | None = None
     qm_dot: np.ndarray | None = None
+    qm_age: float = 0.0
     obstacles: np.ndarray | None = None
     obstacle_velocities: np.ndarray | None = None
 
@@ -606,6 +637,9 @@ class FormationController:
         self._psi_prev = np.full(2, np.nan)  # last UAV yaw references (NaN: none yet)
         self._z_td0: float | None = None
         self._hold: dict | None = None
+        self.guard = lg.LandingGuard(self.L, self.geom.bar_length)
+        self._rp_last: dict | None = None  # the robots' path state at the last step with robots
+        self._guard_events: list[tuple[str, str]] = []
         self._zero8 = np.zeros(8)
         self._zero5 = np.zeros(5)
         self._zero4 = np.zeros(4)
@@ -638,6 +672,7 @@ class FormationController:
         change (the node only lets through fields that keep them)."""
         self.p, self.L = params, landing
         self.sup.landing = landing
+        self.guard.L = landing
         self.forces_lp.tau = params.force_tau
         for r in (self.zm_rate, self.bar_yaw_rate, self.g1_rate):
             r.lp.tau = params.ff_tau
@@ -770,6 +805,8 @@ class FormationController:
         rho = p.rho(t)
         robots = meas.qm is not None
         rp = self._robot_path(rb, xi_m_dot) if robots else None
+        if rp is not None:
+            self._rp_last = rp
         # supervisor
         events: list[tuple[str, str]] = []
         sx = SupervisorInputs(t=t, V=pot.V, robots=robots)
@@ -783,6 +820,8 @@ class FormationController:
         events += self.sup.update(sx)
         stage = self.sup.stage
         bar_yaw_dot = self.bar_yaw_rate.update(bar_yaw, fdt)
+        if stage in (LANDING, TOUCHDOWN) and (prev_stage == NAVIGATION or self.guard.z_ref is None):
+            self.guard.start(t, float(xl[2]))
         if stage != prev_stage:
             self.zm_rate.reset()
             if stage == LANDING:
@@ -800,17 +839,26 @@ class FormationController:
             diag.update(d2)
             if robots:
                 vm, rerr = self._robot_cmd(rp, self._path_gamma(rp), rp["theta_dot"])
-        elif stage in (LANDING, TOUCHDOWN):
-            v, status, d2 = self._landing(t, q, f, bar, xl, bar_yaw, bar_pitch, rp, stage, fdt, meas, sway)
+        elif stage in (LANDING, TOUCHDOWN) and (rp is not None or self._rp_last is not None):
+            lost = rp is None  # no robot states: the last known midpoint, held still (the guard goes around)
+            rpl = rp if rp is not None else dict(self._rp_last, xi_m_dot=np.zeros(2), theta_dot=0.0, s_dot=0.0)
+            v, status, d2 = self._landing(t, q, f, bar, xl, bar_yaw, bar_pitch, rpl, stage, fdt, meas, sway, lost)
             diag.update(d2)
+            events += self._guard_events
+            stage = self.sup.stage  # a go-around takes touchdown back to landing
             gdot = bar_yaw_dot if p.gamma2_dot_ff == "filtered" else 0.0
-            vm, rerr = self._robot_cmd(rp, bar_yaw, gdot)
-        elif stage == SETTLED:
-            v, status, d2 = self._settled(t, q, f, meas, rp)
+            if lost:
+                vm, rerr = None, {}
+            else:
+                vm, rerr = self._robot_cmd(rp, bar_yaw, gdot)
+        elif stage == SETTLED and rp is not None:
+            v, status, d2 = self._settled(t, q, f, meas, rp, fdt)
             diag.update(d2)
             vm, rerr = self._robot_cmd(rp, self._path_gamma(rp), rp["theta_dot"])
-        else:  # pragma: no cover - idle/failsafe handled above
-            return self.hold_output(t, stage, q)
+        else:  # idle/failsafe handled above; a landing or settled stage that never saw the robots
+            out = self.hold_output(t, stage, q)
+            out.events = events
+            return out
         status["errors"].update({k: float(x) for k, x in rerr.items()})
         status.update(
             stage=stage, V=pot.V, d=f.d, gamma1=f.gamma1, gamma2=f.gamma2, rho=rho,
@@ -884,13 +932,38 @@ class FormationController:
             sw = sw - self.swing_lp.update(sw, dt)
         return sw
 
-    def _landing(self, t, q, f, bar, xl, bar_yaw, bar_pitch, rp, stage, dt, meas, sway=None):
+    def _guard(self, t, xl, bar_yaw, bar, meas, rp, z_m, lost, dt) -> lg.GuardOutput:
+        """The landing guard's step (:mod:`barlift.controller.landing`) for the paper's z_m (m);
+        its events go to ``self._guard_events``, a go-around takes touchdown back to landing."""
+        rb = rp["rb"]
+        x = lg.GuardInputs(
+            t=t, bar_center=xl.tolist(), bar_yaw=bar_yaw, h_pend=bar.h, alpha=float(meas.alpha),
+            alpha_dot=float(meas.alpha_dot), z_m=z_m, robots_mid=None if lost else rp["xi_m"].tolist(),
+            robots_yaw=None if lost else rb.gamma_m, robots_vel=None if lost or meas.qm_dot is None else
+            meas.qm_dot.tolist(), bar_end_velocities=None if meas.bar_end_velocities is None else
+            meas.bar_end_velocities.tolist(), contact=bool(meas.contact is not None and any(meas.contact)),
+            robots_age=float(meas.qm_age))
+        go = self.guard.update(x, dt)
+        self._guard_events = go.events
+        if go.phase in (lg.GO_AROUND, lg.HOLD) and self.sup.stage == TOUCHDOWN:
+            self.sup.go_around(t)
+            self._z_td0 = None
+        return go
+
+    def _landing(self, t, q, f, bar, xl, bar_yaw, bar_pitch, rp, stage, dt, meas, sway=None, lost=False):
         p, L = self.p, self.L
         (xmx, xmy), (xmdx, xmdy) = rp["xi_m"].tolist(), rp["xi_m_dot"].tolist()
         d_r = rp["d_r"]
         xlx, xly, zl = xl.tolist()
         z_m = max(L.h_r + (zl - L.h_r) / (1.0 + d_r), L.h_r, zl - 1.0)
-        z_m_dot = self.zm_rate.update(z_m, dt) if p.zm_dot_ff == "filtered" else 0.0
+        self._guard_events = []
+        go = None
+        if L.funnel:  # the funnel's rate-bounded reference replaces z_m (and its derivative)
+            go = self._guard(t, xl, bar_yaw, bar, meas, rp, z_m, lost, dt)
+            stage = self.sup.stage
+            z_m, z_m_dot = go.z_ref, go.z_ref_dot
+        else:
+            z_m_dot = self.zm_rate.update(z_m, dt) if p.zm_dot_ff == "filtered" else 0.0
         if stage == TOUCHDOWN:
             if self._z_td0 is None:
                 self._z_td0 = z_m
@@ -901,6 +974,8 @@ class FormationController:
                 z_ref_dot = -L.ramp_rate
             else:
                 z_ref, z_ref_dot = floor, 0.0
+            if go is not None:
+                self.guard.z_ref = z_ref  # a go-around climbs from the pressed reference
         else:
             z_ref, z_ref_dot = z_m, z_m_dot
         theta, theta_dot = rp["theta"], rp["theta_dot"]
@@ -936,27 +1011,79 @@ class FormationController:
             reference=ref,
             reference_velocity=[xmdx, xmdy, float(z_ref_dot)],
         )
-        return v, status, dict(J_landing=J, b_landing=b, z_m=z_m, d_r=d_r, swing_damping=sw)
+        d2 = dict(J_landing=J, b_landing=b, z_m=z_m, d_r=d_r, swing_damping=sw)
+        if go is not None:
+            d2["guard"] = go
+        return v, status, d2
 
-    def _settled(self, t, q, f, meas, rp):
-        """Settled: UAVs hold their height and follow the robots' midpoint in x-y (slack cables)."""
+    def _unload(self, q, f, meas, dt) -> tuple[float, float, float, float]:
+        """Settled heights of ``landing.settled_mode = "unload"``: (z_mid*, γ1*, ż_mid*, γ̇1*).
+
+        Each UAV's height reference z_i* starts at its height at settling and descends at
+        ``unload_rate`` while the cable force ‖F_i‖ (low-passed, τ = 0.3 s: the ≈ 20 rad/s
+        bounce of the stiff cable out) exceeds f_t = ``unload_fraction``·m_B g, and on to
+        ``unload_depth`` below the height z_s,i where the cable last went below f_t; never below
+        h_r + a + ℓC/2 (a the attachment offset). Derivation: a cable hanging from a UAV a
+        horizontal distance δ from its bar end is taut when √(H² + δ²) ≥ ℓC (H the height above
+        the end); near the hang (δ ≈ (d − ℓB)/2 = 1 m, H ≈ 3.87 m) 0.1 m more δ stretches it by
+        2.6 cm, ≈ 26 N on the 1000 N/m cable (40 links of 40 kN/m): the few centimetres by which
+        the robots' motion and the UAVs' tracking move the UAVs reload a cable that is just
+        slack. Lowered by Δ, the cable stays slack for δ up to √(ℓC² − (H − Δ)²): 1.8 m for
+        Δ = 0.3 m. Holding the height instead (``"hold"``) let bar end 2 fall to 15–17 N
+        (< 40 % of the weight) within 3 s of settling in the paper run while its cable took
+        ≈ 8 N back. z_mid* = (z1* + z2*)/2, γ1* = asin((z2* − z1*)/d)."""
+        L = self.L
+        h = self._hold
+        if "z1" not in h:
+            h.update(z1=float(q[2]), z2=float(q[6]), f=None, slack=[None, None])
+        fm = np.zeros(2) if meas.forces is None else np.asarray(meas.forces, float)
+        a = 1.0 - math.exp(-dt / 0.3) if dt > 0.0 else 1.0
+        h["f"] = fm.copy() if h["f"] is None else h["f"] + a * (fm - h["f"])
+        ft = L.unload_fraction * self.sup.bar_weight
+        zmin = L.h_r + self.geom.attach_offset + 0.5 * self.geom.cable_length
+        rates = []
+        for i, key in ((0, "z1"), (1, "z2")):
+            z_i = float(q[2 + 4 * i])
+            if float(h["f"][i]) <= ft:
+                zs = h["slack"][i]
+                h["slack"][i] = z_i if zs is None else min(zs, z_i)
+                down = h[key] > h["slack"][i] - L.unload_depth
+            else:
+                down = True
+            z = max(h[key] - L.unload_rate * dt, min(zmin, h[key])) if down else h[key]
+            rates.append((z - h[key]) / dt if dt > 0.0 else 0.0)
+            h[key] = z
+        d = max(f.d, 1e-6)
+        zmid = 0.5 * (h["z1"] + h["z2"])
+        g1 = math.asin(max(-1.0, min(1.0, (h["z2"] - h["z1"]) / d)))
+        g1_dot = (rates[1] - rates[0]) / (d * max(math.cos(g1), 1e-6))
+        return zmid, g1, 0.5 * (rates[0] + rates[1]), g1_dot
+
+    def _settled(self, t, q, f, meas, rp, dt=0.0):
+        """Settled: UAVs follow the robots' midpoint in x-y and unload their cables
+        (:meth:`_unload`; ``settled_mode = "hold"``: hold their height at settling)."""
         p, L = self.p, self.L
         mid = 0.5 * (q[0:3] + q[4:7])
         if self._hold is None:
             self._hold = dict(z=float(mid[2]), gamma1=f.gamma1)
+        zs, g1s, zs_dot, g1s_dot = self._hold["z"], self._hold["gamma1"], 0.0, 0.0
+        if L.settled_mode == "unload":
+            zs, g1s, zs_dot, g1s_dot = self._unload(q, f, meas, dt)
         rb = rp["rb"]
         xi_m, xi_m_dot = rp["xi_m"], rp["xi_m_dot"]
         theta, theta_dot = rp["theta"], rp["theta_dot"]
         gm_dot = float(rb.J_gamma_m @ meas.qm_dot) if meas.qm_dot is not None else 0.0
         d_t = ns.d_band_error(f.d, *self._d_band)
-        e = np.array([xi_m[0] - mid[0], xi_m[1] - mid[1], self._hold["z"] - mid[2]])
+        if L.settled_mode == "unload":  # a rigid formation over the robots: d held at settling
+            d_t = self._hold.setdefault("d", f.d) - f.d
+        e = np.array([xi_m[0] - mid[0], xi_m[1] - mid[1], zs - mid[2]])
         g_t = tk.wrap_2pi(rb.gamma_m - f.gamma2) if L.keep_order else tk.wrap_pi(rb.gamma_m - f.gamma2)
         psi_t = [tk.wrap_2pi(theta - q[3]), tk.wrap_2pi(theta - q[7])]
         J = _stack_tasks(0, self._zero8, f.J_d, f.J_gamma1, f.J_gamma2, self._J_mid)
         b = np.array([
             p.k_d[0] * math.tanh(p.k_d[1] * d_t),
-            L.k_gamma1[0] * math.tanh(L.k_gamma1[1] * (self._hold["gamma1"] - f.gamma1)),
-            p.k_lz[0] * math.tanh(p.k_lz[1] * e[2]),
+            g1s_dot + L.k_gamma1[0] * math.tanh(L.k_gamma1[1] * (g1s - f.gamma1)),
+            zs_dot + p.k_lz[0] * math.tanh(p.k_lz[1] * e[2]),
             xi_m_dot[0] + p.k_lx[0] * math.tanh(p.k_lx[1] * e[0]),
             xi_m_dot[1] + p.k_ly[0] * math.tanh(p.k_ly[1] * e[1]),
             gm_dot + p.k_gamma2[0] * math.tanh(p.k_gamma2[1] * g_t),

@@ -281,6 +281,9 @@ def run_harness(
     initial: tuple[np.ndarray, np.ndarray] | None = None,
     payload_measured: bool = True,
     stop_after_settled: float | None = None,
+    command_landing_at: float | None = None,
+    expose: dict | None = None,
+    robot_displacement: Callable[[float], np.ndarray | None] | None = None,
 ) -> dict:
     """Run the controller in closed loop with the kinematic plant and the hanging-bar model.
 
@@ -290,7 +293,12 @@ def run_harness(
     obstacles: f(t) -> (P (N, 3), V (N, 3)), ``"paper"`` or None; wind: f(t) -> (3,) m/s,
     ``"paper"`` or None; robots: include the robots; initial: (q, q_m) (default
     :func:`paper_initial_state`); payload_measured: False = the controller gets no bar
-    measurement (model bar, no forces); stop_after_settled: stop this long after settling (s).
+    measurement (model bar, no forces); stop_after_settled: stop this long after settling (s);
+    command_landing_at: start the landing at this time (s) whatever the switch condition (a
+    live ``land`` command); expose: a dict that receives ``"controller"`` (the
+    :class:`FormationController`, e.g. for a disturbance that depends on its landing phase);
+    robot_displacement: f(t) -> (4,) m or None, added to the robots' positions after step t
+    (a push: a displacement the robots' measured velocity does not show).
 
     Returns a dict of arrays, one row per step k (time t_k = k·dt, state before the command):
     ``t``, ``q`` (K, 8), ``qm`` (K, 4), ``v_c`` (K, 8), ``v_mc`` (K, 4), ``qdot`` (K, 8) actual,
@@ -298,13 +306,16 @@ def run_harness(
     ``bar_center`` (K, 3), ``bar_yaw``, ``bar_pitch``, ``alpha``, ``force_raw`` (K, 2),
     ``force_filtered`` (K, 2), ``contact_force`` (K, 2), ``reference`` (K, 3), ``robot_mid`` (K, 2),
     ``errors`` {name: (K,)}, ``Jd_vt`` and ``J1_vt`` (|J_d ṽ|, |J_1 ṽ| per step), plus scalars
-    ``switch_time``, ``touchdown_time``, ``settled_time`` (None if not reached), ``events``.
+    ``switch_time``, ``touchdown_time``, ``settled_time`` (None if not reached), ``events``,
+    ``landing_phase`` (K,) str (the landing guard's phase, :mod:`barlift.controller.landing`).
     """
     p = params or ControllerParams()
     L = landing or LandingParams()
     bp = bar or HangingBarParams(h_r=L.h_r)
     geom = tk.Geometry(bp.bar_length, bp.cable_length, bp.attach_offset, p.lam)
     ctl = FormationController(p, L, path, geom, bar_weight=bp.bar_mass * bp.g)
+    if expose is not None:
+        expose["controller"] = ctl
     obst = paper_obstacle_states(p.trajectory.period) if obstacles == "paper" else obstacles
     windf = paper_wind if wind == "paper" else wind
     q, qm = initial if initial is not None else paper_initial_state(p, bp, path)
@@ -316,7 +327,7 @@ def run_harness(
     rec: dict[str, list] = {k: [] for k in (
         "t", "q", "qm", "v_c", "v_mc", "qdot", "V", "d", "gamma1", "gamma2", "rho", "stage", "bar_center",
         "bar_yaw", "bar_pitch", "alpha", "force_raw", "force_filtered", "contact_force", "reference",
-        "robot_mid", "Jd_vt", "J1_vt")}
+        "robot_mid", "Jd_vt", "J1_vt", "landing_phase")}
     errs: dict[str, list] = {}
     events: list[tuple[float, str, str]] = []
     qdot = np.zeros(8)
@@ -338,6 +349,9 @@ def run_harness(
             meas.contact, meas.contact_force = bs["contact"], bs["contact_force"]
         else:
             meas.alpha, meas.alpha_dot = bs["alpha"], bs["alpha_dot"]
+        if command_landing_at is not None and t >= command_landing_at - 1e-9:
+            for kind, detail in ctl.command_landing(t):
+                events.append((t, kind, detail))
         out = ctl.update(meas, dt)
         for kind, detail in out.events:
             events.append((t, kind, detail))
@@ -379,6 +393,7 @@ def run_harness(
         rec["robot_mid"].append(np.full(2, np.nan) if qm is None else 0.5 * (qm[0:2] + qm[2:4]))
         rec["Jd_vt"].append(abs(float(f.J_d @ vt)))
         rec["J1_vt"].append(abs(float(pot.J_V @ vt)) if pot is not None else 0.0)
+        rec["landing_phase"].append(ctl.guard.phase if ctl.stage != "navigation" else "")
         for name, val in st["errors"].items():
             errs.setdefault(name, [np.nan] * k).append(np.nan if val is None else val)
         for name in errs:
@@ -388,6 +403,9 @@ def run_harness(
         q = q + dt * qdot
         if qm is not None:
             qm = qm + dt * qm_dot
+            kick = robot_displacement(t) if robot_displacement is not None else None
+            if kick is not None:
+                qm = qm + np.asarray(kick, float)
         if settled_at is not None and stop_after_settled is not None and t >= settled_at + stop_after_settled:
             break
     out_d = {k: np.array(v) for k, v in rec.items()}

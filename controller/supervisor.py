@@ -14,12 +14,17 @@ Stages and transitions:
   robots, each carrying at least ``settle_fraction`` (40 %) of the bar weight, for
   ``settle_time`` (1 s) without a break; the settled time is the start of that second. Then the
   robots go on along their path carrying the bar and the UAVs hold their height and follow
-  the robots' midpoint in x-y with slack cables.
+  the robots' midpoint in x-y and unload their cables (``landing.settled_mode``).
+- ``settled``: the settle must hold to the end of the run. A contact below the share for
+  ``settle_break_time`` (0.1 s) raises ``settle_lost`` (once); the stage stays ``settled`` and
+  the run's outcome is ``incomplete`` (:func:`barlift.deploy.outcome.decide`).
+- ``touchdown`` → ``landing`` on a go-around of the landing guard
+  (:mod:`barlift.controller.landing`, :meth:`Supervisor.go_around`).
 - any stage → ``failsafe`` (latched: hold position / hover, zero velocity commands) on stale
   inputs or a lost node (decided by the node, see :meth:`Supervisor.enter_failsafe`).
 
 Every transition returns an event ``(kind, detail)``: ``stage_switch``, ``touchdown``,
-``settled``, ``failsafe``.
+``settled``, ``settle_lost``, ``failsafe``.
 """
 
 from __future__ import annotations
@@ -68,6 +73,8 @@ class Supervisor:
     t_settled: float | None = None
     t_failsafe: float | None = None
     contact_since: float | None = None
+    broken_since: float | None = None
+    t_settle_lost: float | None = None
     previous_stage: str = NAVIGATION
     history: list[tuple[float, str]] = field(default_factory=list)
 
@@ -94,6 +101,13 @@ class Supervisor:
         self._go(t, LANDING)
         self.t_switch = t
         return [("stage_switch", f"navigation -> landing at t={t:.3f} s (commanded)")]
+
+    def go_around(self, t: float) -> None:
+        """Back from ``touchdown`` to ``landing`` (a go-around of the landing guard); no event
+        here (the guard raises ``go_around``)."""
+        if self.stage == TOUCHDOWN:
+            self._go(t, LANDING)
+        self.contact_since = None
 
     def _contact_ok(self, x: SupervisorInputs) -> bool:
         if x.contact is None or x.contact_force is None:
@@ -140,4 +154,17 @@ class Supervisor:
                     )
             else:
                 self.contact_since = None
+        elif self.stage == SETTLED and self.t_settle_lost is None:
+            if self._contact_ok(x):
+                self.broken_since = None
+            else:
+                if self.broken_since is None:
+                    self.broken_since = t
+                if t - self.broken_since >= getattr(L, "settle_break_time", 0.1) - 1e-9:
+                    self.t_settle_lost = self.broken_since
+                    f = x.contact_force or (math.nan, math.nan)
+                    c = x.contact or (False, False)
+                    ev.append(("settle_lost", f"the settle broke at t={self.broken_since:.3f} s (settled at "
+                                              f"{self.t_settled:.3f} s): contact {c[0]}, {c[1]}, forces {f[0]:.1f} N, "
+                                              f"{f[1]:.1f} N < {L.settle_fraction * self.bar_weight:.1f} N"))
         return ev

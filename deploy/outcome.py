@@ -10,7 +10,9 @@ settled and every report metric (computed by the recorder from what it wrote):
   :meth:`~barlift.deploy.launcher.Launcher.stop`); the reason says which.
 - ``failsafe``: the controller entered its failsafe stage (its ``failsafe`` event).
 - ``incomplete``: the scenario has a mission (a formation controller whose supervisor reports
-  ``settled``) and the run reached its duration without the ``settled`` event.
+  ``settled``) and the run reached its duration without the ``settled`` event, or the settle
+  broke before the end (a ``settle_lost`` event), or the landing was abandoned (a
+  ``landing_hold`` event of the landing guard after its go-arounds).
 - ``completed``: the mission settled (the supervisor's condition: both bar ends on their
   platforms, each carrying at least ``landing.settle_fraction`` of the bar's weight, for
   ``landing.settle_time`` without a break); for a scenario without a mission (``toy``,
@@ -62,8 +64,15 @@ def decide(*, error: str, events, mission: bool, sim_time: float, failsafe: bool
         return "failsafe", f"failsafe at t={fs[0].t:.3f} s: {fs[0].detail}"
     if failsafe:
         return "failsafe", "the run ended in failsafe"
-    if mission and settled_time(events) is None:
-        return "incomplete", f"ran to its end (t={sim_time:.3f} s) without settling"
+    if mission:
+        held = [ev for ev in events if ev.kind == "landing_hold"]
+        if held:
+            return "incomplete", f"landing held at t={held[0].t:.3f} s: {held[0].detail}"
+        if settled_time(events) is None:
+            return "incomplete", f"ran to its end (t={sim_time:.3f} s) without settling"
+        lost = [ev for ev in events if ev.kind == "settle_lost"]
+        if lost:
+            return "incomplete", f"settled, but the settle did not hold: {lost[0].detail}"
     return "completed", ""
 
 

@@ -18,7 +18,8 @@ Outputs: ``payload/attach/{i}`` (force of cable i on UAV i averaged over the per
 and the attachment point at the end of the period), ``payload/state`` (NOTES §3 quantities; α
 from the UAV positions as the reference segment; ``contact_force[j]`` = normal force of robot j
 on bar end j, averaged over the period; ``in_contact[j]`` = bar end j on robot j at the last
-inner step) and, decimated (``[payload] cables_period`` or node param ``cables_period``, s),
+inner step; ``ground_contacts`` / ``body_contacts`` = periods so far that ended with a bar point
+on the ground / inside a robot's body, :mod:`barlift.sims.robot_body`) and, decimated (``[payload] cables_period`` or node param ``cables_period``, s),
 ``payload/cables`` (each cable's attachment point then its 40 masses).
 
 Initial state: attachment points from ``[uav.i] position`` (level attitude) and
@@ -35,6 +36,7 @@ import numpy as np
 
 from barlift.bus.messages import EnvWind, PayloadAttach, PayloadCables, PayloadState, UavState, UgvState
 from barlift.bus.node import Node
+from barlift.sims import robot_body
 from barlift.sims.frames import quat_to_matrix
 from barlift.sims.payload import (
     U_ATT,
@@ -107,6 +109,22 @@ class PayloadNode(Node):
         self._steps = 0
         self._dt: float | None = None
         self._layout: dict | None = None  # Payload.output_layout of the flat output buffer
+        ugv = getattr(scenario, "ugv", None)
+        self._body = (float(getattr(ugv, "a", 0.15)), tuple(getattr(ugv, "body_size", (0.511, 0.40))),
+                      float(getattr(ugv, "body_offset", -0.045)), float(scenario.payload.contact_depth))
+        self.ground_contacts = 0  # periods ending with a bar point on the ground / in a robot body
+        self.body_contacts = 0
+
+    def _count_contacts(self, e1z: float, e2z: float, ends) -> None:
+        """Count this period's bar–ground and bar–robot-body contacts (sims/robot_body.py); a bar
+        whose ends are both above every body top needs no test."""
+        a, body, off, depth = self._body
+        top = max(float(self._plat[0, 2]), float(self._plat[1, 2])) - depth
+        if min(e1z, e2z) >= max(top, 0.0):
+            return
+        g, hits = robot_body.bar_contacts(ends, self._plat, a, body, off, depth)
+        self.ground_contacts += int(g)
+        self.body_contacts += int(any(hits))
 
     # ------------------------------------------------------------------ lifecycle
     def _build(self) -> Payload:
@@ -207,6 +225,7 @@ class PayloadNode(Node):
         cb, cn, ic = lay["cb"], lay["cn"], lay["ic"]
         v = b[:cb].tolist()
         f = [v[0:3], v[3:6]]
+        self._count_contacts(v[14], v[17], [v[12:15], v[15:18]])
         out = {
             "payload/attach/1": self.msg(PayloadAttach, force=f[0], point=v[6:9]),
             "payload/attach/2": self.msg(PayloadAttach, force=f[1], point=v[9:12]),
@@ -222,6 +241,8 @@ class PayloadNode(Node):
                 cable_force=f,
                 contact_force=[v[cn], v[cn + npl + 1]],
                 in_contact=[v[ic] > 0.0, v[ic + npl + 1] > 0.0],
+                ground_contacts=self.ground_contacts,
+                body_contacts=self.body_contacts,
             ),
         }
         if cables:
@@ -246,6 +267,8 @@ class PayloadNode(Node):
                 cable_force=f,
                 contact_force=[float(o.contact_force[0, 0]), float(o.contact_force[1, 1])],
                 in_contact=[bool(o.in_contact[0, 0]), bool(o.in_contact[1, 1])],
+                ground_contacts=self.ground_contacts,
+                body_contacts=self.body_contacts,
             ),
         }
         if cables:

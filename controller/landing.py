@@ -1,0 +1,271 @@
+"""Landing guard: the funnel, the descent-rate bound and the go-around of the landing stage.
+
+A pure object (no bus, no clock): :class:`LandingGuard` takes, once per controller step, what
+the controller measures of the bar and the robots (:class:`GuardInputs`) together with the
+paper's landing height reference z_m (NOTES §2.5) and returns the bar-height reference that
+the landing law (20) tracks instead of z_m (:class:`GuardOutput`), a phase, and events. The
+formation controller (:mod:`barlift.controller.formation`) calls it in the ``landing`` and
+``touchdown`` stages; its parameters are keys of ``[landing]``
+(:class:`barlift.controller.formation.LandingParams`), each with an off switch.
+
+Misalignment (all measured):
+
+- x-y: e_xy = ‖xy_ℓ − ξ_m‖ (m), bar centre vs the robots' midpoint;
+- yaw: e_γ = |γ_ℓ − γ_m| (rad; wrapped modulo 2π with ``keep_order``, else modulo π), bar yaw
+  (end 1 → end 2) vs the robots' line (robot 1 → robot 2);
+- swing: the amplitude A (m) of the bar's lateral pendulum, A = h·√(α_w² + (α̇/ω)²) with h the
+  suspension height of the bar model, ω = √(g/h) its pendulum frequency and α_w the washed-out
+  swing angle (high-pass, τ = ``swing_washout`` or 4 s: a steady lean in a turn or in the
+  wind is no swing), and the bar ends' horizontal velocity relative to their robots v_rel
+  (m/s) counted as the amplitude v_rel/ω of a swing with that peak velocity; the larger of the
+  two. (Energy of a harmonic swing: A² = x² + (ẋ/ω)².)
+
+The funnel. The allowed bar-centre height above the platform tops (h_r) is
+
+    h_allow = 0                                                    if aligned,
+    h_allow = h_c + s·[(e_xy − tol_xy)⁺ + (ℓB/2)(e_γ − tol_γ)⁺ + (A − tol_A)⁺]   otherwise,
+
+"aligned" meaning e_xy ≤ tol_xy (``touchdown_xy``), e_γ ≤ tol_γ (``touchdown_yaw``) and
+A ≤ tol_A (``touchdown_swing``); h_c = ``clearance`` (0.5 m) and s = ``funnel_slope``: a cone
+of slope s above the robots whose tip is cut at h_c. The yaw term is the lateral offset of a
+bar end that the yaw error makes (ℓB/2·e_γ), so all three terms are metres of misplacement of
+a bar end over its platform. The bar-height reference is
+
+    z_ref = max(z_m, min(h_r + h_allow, max(z_ref, h_r + h_c)))   (moved toward at most
+            ``max_descent_rate`` down and ``climb_rate`` up; ż_ref is the rate it moves at)
+
+so the bar comes below h_r + h_c only when aligned within the touchdown tolerances, and a bar
+that is higher than h_r + h_c but lower than the funnel (a switch 9 m away from the robots at
+2 m) holds its height until the funnel comes down to it — the funnel bounds the descent, it
+does not lift the bar (only a go-around does). Once below h_r + h_c (the final descent) the
+floor is off and the go-around thresholds watch the alignment (a hysteresis band). The
+reference is a state of the guard, not a function of the measured bar height: the paper's
+z_m = max(h_r + (z_ℓ − h_r)/(1 + d_r), h_r, z_ℓ − 1) follows the measured z_ℓ (z_ℓ − 1 from a
+high switch), and its filtered derivative fed forward makes a positive loop — the descent
+accelerates beyond 1 m/s (issue 14). Rate-limited, the descent is at most
+``max_descent_rate``; near the funnel floor the allowed descent speed shrinks with the
+distance to it, v ≤ (z_ref − z_floor)/``funnel_tau`` (≥ ``final_descent_rate``) so that the
+vehicles' velocity lag (≈ 0.8 s for the X-Cell) does not carry the bar through the floor.
+
+The go-around. Once the bar is below h_r + h_c (the final descent) — in ``landing`` and in
+``touchdown`` — it is aborted when e_xy > k·tol_xy, e_γ > k·tol_γ, A > k·tol_A (k =
+``go_around_factor``: a hysteresis band over the funnel's entry condition; the swing only
+while no bar end rests on its platform), or when the platforms are lost (no robot state, or
+one older than ``platform_timeout``). The guard then raises a ``go_around`` event, the
+reference climbs (``climb_rate``) to h_r + ``go_around_height`` and holds there while the x-y
+and yaw rows realign the bar over the robots; once aligned for ``realign_time`` with the
+platforms present the approach starts again. After ``max_go_arounds`` go-arounds the next
+abort is final: a ``landing_hold`` event, the bar held at the go-around height over the robots
+to the end of the run (no ``settled`` event: the run's outcome is ``incomplete``). While the
+platforms are lost the x-y reference is their last known midpoint.
+
+``funnel = false`` turns all of this off: z_ref = z_m, the paper's reference.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+APPROACH = "approach"
+FINAL = "final"
+GO_AROUND = "go_around"
+HOLD = "hold"
+
+
+def _wrap(a: float, period: float) -> float:
+    h = 0.5 * period
+    return h - math.fmod(math.fmod(h - a, period) + period, period)
+
+
+@dataclass
+class GuardInputs:
+    """What the guard looks at, one controller step (world ENU, SI).
+
+    t (s); bar_center (3,) m; bar_yaw rad; h_pend (m) suspension height of the bar model
+    (pendulum length); alpha, alpha_dot (rad, rad/s) lateral swing; z_m (m) the paper's landing
+    reference; robots_mid (2,) m, robots_yaw γ_m rad, robots_vel (4,) m/s [robot 1, robot 2]
+    (None: platforms lost); bar_end_velocities (2, 3) m/s or None; contact: any bar end resting
+    on its platform; robots_age (s) age of the oldest robot state.
+    """
+
+    t: float
+    bar_center: tuple[float, float, float]
+    bar_yaw: float
+    h_pend: float
+    alpha: float
+    alpha_dot: float
+    z_m: float
+    robots_mid: tuple[float, float] | None
+    robots_yaw: float | None
+    robots_vel: tuple[float, float, float, float] | None = None
+    bar_end_velocities: object | None = None
+    contact: bool = False
+    robots_age: float = 0.0
+
+
+@dataclass
+class GuardOutput:
+    """z_ref (m) and ż_ref (m/s) of the bar centre; phase (approach, final, go_around, hold);
+    events [(kind, detail)]; misalignment {xy m, yaw rad, swing m, allowed m above h_r};
+    platforms_lost (bool: use the last known robots' midpoint, command no robot)."""
+
+    z_ref: float
+    z_ref_dot: float
+    phase: str
+    events: list[tuple[str, str]] = field(default_factory=list)
+    misalignment: dict = field(default_factory=dict)
+    platforms_lost: bool = False
+
+
+class LandingGuard:
+    """The funnel / descent bound / go-around of the landing (module docstring).
+
+    ``LandingGuard(landing, bar_length, g)``: ``landing`` a
+    :class:`~barlift.controller.formation.LandingParams`, bar_length ℓB (m), g (m/s²).
+    :meth:`start` at the switch (with the bar height z_ℓ, m); :meth:`update` every step.
+    Attributes: ``phase``, ``go_arounds`` (count), ``held`` (the final hold reached).
+    """
+
+    def __init__(self, landing, bar_length: float, g: float = 9.7917):
+        self.L = landing
+        self.bar_length = float(bar_length)
+        self.g = float(g)
+        self.phase = APPROACH
+        self.go_arounds = 0
+        self.held = False
+        self.z_ref: float | None = None
+        self._alpha_lp: float | None = None
+        self._aligned_since: float | None = None
+        self._t_prev: float | None = None
+
+    def start(self, t: float, z_bar: float) -> None:
+        """The landing starts at t (s) with the bar centre at height z_bar (m)."""
+        self.phase = APPROACH
+        self.z_ref = float(z_bar)
+        self._t_prev = t
+        self._aligned_since = None
+
+    # ------------------------------------------------------------------------------------------
+    def misalignment(self, x: GuardInputs, dt: float) -> tuple[float, float, float]:
+        """(e_xy m, e_γ rad, A m) of the module docstring (updates the swing washout by dt s)."""
+        L = self.L
+        xl = x.bar_center
+        if x.robots_mid is None:
+            e_xy = e_yaw = math.inf
+        else:
+            e_xy = math.hypot(xl[0] - x.robots_mid[0], xl[1] - x.robots_mid[1])
+            e_yaw = abs(_wrap(x.bar_yaw - x.robots_yaw, 2.0 * math.pi if L.keep_order else math.pi))
+        tau = L.swing_washout if L.swing_washout > 0.0 else 4.0
+        a = float(x.alpha)
+        if self._alpha_lp is None or dt <= 0.0:
+            if self._alpha_lp is None:
+                self._alpha_lp = a
+        else:
+            self._alpha_lp += (1.0 - math.exp(-dt / tau)) * (a - self._alpha_lp)
+        h = max(float(x.h_pend), 0.1)
+        w = math.sqrt(self.g / h)
+        aw = a - self._alpha_lp
+        amp = h * math.hypot(aw, float(x.alpha_dot) / w)
+        if x.bar_end_velocities is not None and x.robots_vel is not None:
+            ev, rv = x.bar_end_velocities, x.robots_vel
+            for j in (0, 1):
+                vr = math.hypot(ev[j][0] - rv[2 * j], ev[j][1] - rv[2 * j + 1])
+                amp = max(amp, vr / w)
+        return e_xy, e_yaw, amp
+
+    def allowed_height(self, e_xy: float, e_yaw: float, amp: float) -> float:
+        """h_allow (m above h_r) of the funnel for the misalignment (e_xy m, e_γ rad, A m)."""
+        L = self.L
+        if e_xy <= L.touchdown_xy and e_yaw <= L.touchdown_yaw and amp <= L.touchdown_swing:
+            return 0.0
+        if not math.isfinite(e_xy):
+            return L.go_around_height
+        ex = (max(e_xy - L.touchdown_xy, 0.0) + 0.5 * self.bar_length * max(e_yaw - L.touchdown_yaw, 0.0)
+              + max(amp - L.touchdown_swing, 0.0))
+        return L.clearance + L.funnel_slope * ex
+
+    def _abort(self, e_xy: float, e_yaw: float, amp: float, lost: bool, contact: bool) -> str | None:
+        L = self.L
+        k = L.go_around_factor
+        if lost:
+            return "platforms lost"
+        if e_xy > k * L.touchdown_xy:
+            return f"bar {e_xy * 100:.1f} cm from the robots' midpoint (> {k * L.touchdown_xy * 100:.1f} cm)"
+        if e_yaw > k * L.touchdown_yaw:
+            return f"bar yaw {e_yaw:.3f} rad off the robots' line (> {k * L.touchdown_yaw:.3f} rad)"
+        if not contact and amp > k * L.touchdown_swing:
+            return f"swing {amp * 100:.1f} cm (> {k * L.touchdown_swing * 100:.1f} cm)"
+        return None
+
+    # ------------------------------------------------------------------------------------------
+    def update(self, x: GuardInputs, dt: float) -> GuardOutput:
+        """One step at x.t (s); dt (s) the step (the measured time difference when positive)."""
+        L = self.L
+        t = float(x.t)
+        if self._t_prev is not None and t - self._t_prev > 0.0:
+            dt = t - self._t_prev
+        self._t_prev = t
+        zl = float(x.bar_center[2])
+        if self.z_ref is None:
+            self.z_ref = zl
+        lost = x.robots_mid is None or x.robots_age > L.platform_timeout
+        e_xy, e_yaw, amp = self.misalignment(x, dt)
+        h_allow = self.allowed_height(e_xy, e_yaw, amp)
+        aligned = h_allow == 0.0 and not lost
+        mis = dict(xy=e_xy, yaw=e_yaw, swing=amp, allowed=h_allow)
+        events: list[tuple[str, str]] = []
+        if not L.funnel:
+            return GuardOutput(float(x.z_m), math.nan, self.phase, events, mis, lost)
+        hb = zl - L.h_r
+        # phase transitions
+        if self.phase in (APPROACH, FINAL):
+            if hb < L.clearance:
+                self.phase = FINAL
+            elif self.phase == FINAL and hb > L.clearance + 0.1:
+                self.phase = APPROACH
+            why = self._abort(e_xy, e_yaw, amp, lost, x.contact) if self.phase == FINAL else None
+            if why is None and lost:
+                why = "platforms lost"
+            if why is not None:
+                if self.go_arounds >= L.max_go_arounds:
+                    self.phase = HOLD
+                    self.held = True
+                    events.append(("landing_hold", f"landing abandoned at t={t:.3f} s after {self.go_arounds} "
+                                                   f"go-around(s): {why}; holding the bar {L.go_around_height:.2f} m "
+                                                   f"above the platforms"))
+                else:
+                    self.go_arounds += 1
+                    self.phase = GO_AROUND
+                    self._aligned_since = None
+                    events.append(("go_around", f"go-around {self.go_arounds}/{L.max_go_arounds} at t={t:.3f} s: "
+                                                f"{why} (bar {hb:.2f} m above the platforms)"))
+        elif self.phase == GO_AROUND:
+            if aligned and zl - L.h_r > L.clearance:
+                if self._aligned_since is None:
+                    self._aligned_since = t
+                if t - self._aligned_since >= L.realign_time:
+                    self.phase = APPROACH
+            else:
+                self._aligned_since = None
+        # the reference
+        z0 = self.z_ref
+        if self.phase in (GO_AROUND, HOLD):
+            target = L.h_r + max(L.go_around_height, h_allow if math.isfinite(h_allow) else 0.0)
+            floor = target
+        elif self.phase == FINAL:  # aligned on entry; the abort thresholds watch it from here
+            floor = -math.inf
+            target = float(x.z_m)
+        else:  # the funnel bounds the descent; it lifts a bar that is already higher no further
+            floor = min(L.h_r + h_allow, max(z0, L.h_r + L.clearance))
+            target = max(float(x.z_m), floor)
+        if target < z0:
+            v = L.max_descent_rate
+            if floor < z0 and L.funnel_tau > 0.0:
+                v = min(v, max((z0 - floor) / L.funnel_tau, L.final_descent_rate))
+            z1 = max(target, z0 - v * dt)
+        else:
+            z1 = min(target, z0 + L.climb_rate * dt)
+        self.z_ref = z1
+        zd = (z1 - z0) / dt if dt > 0.0 else 0.0
+        return GuardOutput(z1, zd, self.phase, events, mis, lost)

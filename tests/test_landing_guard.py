@@ -1,0 +1,131 @@
+"""The landing guard (controller/landing.py, issue 14): funnel, descent bound, go-around, hold.
+
+With the kinematic harness (controller/harness.py: perfect velocity tracking, quasi-static
+hanging bar, the robots on the paper's 9 m circle at 0.5 m/s):
+
+- a landing commanded with the bar 10 m above the platforms and 5 m to the side never brings
+  the bar below the clearance height (0.5 m above h_r) before it is aligned within the
+  touchdown tolerances, and descends no faster than ``landing.max_descent_rate``; the paper's
+  reference (``funnel = false``) drives the same bar down at more than 1 m/s;
+- robots pushed away during the final descent trigger a go-around (the bar climbs back above
+  the clearance height), and the landing then settles; pushed at every descent, the landing
+  is held after ``max_go_arounds`` with a ``landing_hold`` event and the run's outcome is
+  ``incomplete``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from barlift.bus.messages import RunEvent
+from barlift.controller import landing as lg
+from barlift.controller.formation import LandingParams
+from barlift.controller.harness import HangingBarParams, paper_initial_state, run_harness
+from barlift.deploy.outcome import decide
+
+H_R = 0.4
+
+
+def _high_start(height: float = 10.0, offset: float = 5.0):
+    """UAVs hanging the bar `height` m above the platforms, `offset` m from the robots in x."""
+    b = HangingBarParams()
+    _, qm = paper_initial_state()
+    xm = 0.5 * (qm[0:2] + qm[2:4])
+    zu = H_R + height + math.sqrt(b.cable_length**2 - 1.0) + b.attach_offset
+    x = xm[0] - offset
+    q = np.array([x, xm[1] + 2.0, zu, math.pi / 2, x, xm[1] - 2.0, zu, math.pi / 2])
+    return q, qm
+
+
+def _aligned(res, L):
+    """Per step: bar aligned over the robots within the touchdown tolerances (x-y and yaw)."""
+    bc, mid = res["bar_center"], res["robot_mid"]
+    exy = np.hypot(bc[:, 0] - mid[:, 0], bc[:, 1] - mid[:, 1])
+    qm = res["qm"]
+    gm = np.arctan2(qm[:, 3] - qm[:, 1], qm[:, 2] - qm[:, 0])
+    eyaw = np.abs((res["bar_yaw"] - gm + math.pi) % (2 * math.pi) - math.pi)
+    return (exy <= L.touchdown_xy) & (eyaw <= L.touchdown_yaw), exy
+
+
+def test_high_misaligned_switch_stays_above_the_clearance_until_aligned():
+    L = LandingParams()
+    res = run_harness(landing=L, initial=_high_start(), obstacles=None, wind=None, duration=70.0,
+                      command_landing_at=0.0, stop_after_settled=2.0)
+    z = res["bar_center"][:, 2] - H_R
+    aligned, exy = _aligned(res, L)
+    k_al = int(np.argmax(aligned))
+    assert aligned.any(), "the bar never aligned over the robots"
+    # before the first aligned sample the bar stays above the clearance height (perfect
+    # tracking: the reference itself; 1 cm for the bar model's sampling)
+    assert z[:k_al].min() > L.clearance - 0.01, (z[:k_al].min(), res["t"][k_al])
+    # descent rate bounded by max_descent_rate (+ the x-y row's share of the sampled law, 5 %)
+    vz = np.diff(res["bar_center"][:, 2]) / np.diff(res["t"])
+    assert -vz.min() < 1.05 * L.max_descent_rate, -vz.min()
+    assert res["settled_time"] is not None, res["events"]
+    assert not [e for e in res["events"] if e[1] == "go_around"], res["events"]
+
+
+def test_paper_reference_from_a_high_switch_descends_fast():
+    """Without the guard (the paper's z_m, which follows the measured bar height) the same
+    switch drives the bar down at more than 1 m/s: the guard is what bounds it."""
+    res = run_harness(landing=LandingParams(funnel=False), initial=_high_start(), obstacles=None, wind=None,
+                      duration=12.0, command_landing_at=0.0)
+    vz = np.diff(res["bar_center"][:, 2]) / np.diff(res["t"])
+    assert -vz.min() > 1.0
+
+
+def _push_in_final(holder, times: int, shift: float = 0.5):
+    """Robot displacement: both robots pushed `shift` m in +x each time the guard enters its
+    final descent (at most `times` times)."""
+    state = {"n": 0, "armed": True}
+
+    def f(t):
+        ctl = holder.get("controller")
+        final = ctl is not None and ctl.guard.phase == lg.FINAL
+        if final and state["armed"] and state["n"] < times:
+            state["n"] += 1
+            state["armed"] = False
+            return np.array([shift, 0.0, shift, 0.0])
+        if not final:
+            state["armed"] = True
+        return None
+
+    return f, state
+
+
+def test_robots_pushed_away_in_the_final_descent_trigger_a_go_around():
+    L = LandingParams()
+    holder: dict = {}
+    push, state = _push_in_final(holder, times=1)
+    res = run_harness(landing=L, initial=_high_start(3.0, 2.0), obstacles=None, wind=None, duration=90.0,
+                      command_landing_at=0.0, robot_displacement=push, expose=holder, stop_after_settled=2.0)
+    ga = [e for e in res["events"] if e[1] == "go_around"]
+    assert state["n"] == 1 and len(ga) == 1, res["events"]
+    t_ga = ga[0][0]
+    t, z = res["t"], res["bar_center"][:, 2] - H_R
+    after = t > t_ga
+    # the bar climbs back above the clearance before the next approach
+    assert z[after].max() > L.clearance + 0.1
+    assert res["settled_time"] is not None and res["settled_time"] > t_ga, res["events"]
+
+
+def test_repeated_push_ends_in_a_hold_and_an_incomplete_outcome():
+    L = LandingParams(max_go_arounds=2)
+    holder: dict = {}
+    push, state = _push_in_final(holder, times=10)
+    res = run_harness(landing=L, initial=_high_start(3.0, 2.0), obstacles=None, wind=None, duration=120.0,
+                      command_landing_at=0.0, robot_displacement=push, expose=holder)
+    kinds = [e[1] for e in res["events"]]
+    assert kinds.count("go_around") == 2 and kinds.count("landing_hold") == 1, res["events"]
+    assert res["settled_time"] is None
+    t_hold = next(e[0] for e in res["events"] if e[1] == "landing_hold")
+    z = res["bar_center"][:, 2] - H_R
+    # held: the bar ends over the go-around height, not on the ground
+    assert z[-1] == pytest.approx(L.go_around_height, abs=0.05)
+    assert z[res["t"] > t_hold].min() > 0.0
+    events = [RunEvent(t=t, k=0, kind=k, detail=d, node="controller") for t, k, d in res["events"]]
+    outcome, reason = decide(error="", events=events, mission=True, sim_time=120.0)
+    assert outcome == "incomplete" and "landing held" in reason
