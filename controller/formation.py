@@ -265,8 +265,8 @@ class LandingParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     #: more than 1 m/s)
     funnel: bool = True
     clearance: Annotated[float, Meta(gt=0.0, description="h_c: the bar comes below h_r + h_c only when aligned, m")] = 0.5
-    touchdown_yaw: Annotated[float, Meta(gt=0.0, description="aligned: bar yaw within this of the robots' line, rad")] = 0.1
-    touchdown_swing: Annotated[float, Meta(gt=0.0, description="aligned: swing amplitude below this, m")] = 0.1
+    touchdown_yaw: Annotated[float, Meta(gt=0.0, description="aligned: bar yaw within this of the robots' line, rad")] = 0.15
+    touchdown_swing: Annotated[float, Meta(gt=0.0, description="aligned: swing amplitude below this, m")] = 0.2
     funnel_slope: Annotated[float, Meta(ge=0.0, description="s: funnel height per metre of misplacement of a bar end, m/m")] = 1.0
     max_descent_rate: Annotated[float, Meta(gt=0.0, description="the bar-height reference descends at most this fast, m/s")] = 0.3
     final_descent_rate: Annotated[float, Meta(gt=0.0, description="slowest descent toward the funnel floor, m/s")] = 0.05
@@ -280,7 +280,9 @@ class LandingParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     #: settled stage: "unload" — each UAV descends while its measured cable force exceeds
     #: ``unload_fraction`` of the bar weight and ``unload_depth`` further, and the UAV distance d
     #: is held at its value at settling (the bar's weight stays on the platforms, see
-    #: FormationController._unload); "hold" — the UAVs hold the height they had at settling
+    #: FormationController._unload), and the robots keep the distance and the offset of their
+    #: line from the path angle that they settled with (the bar rests across both platforms:
+    #: turning their line back to θ* + π or re-spacing them slid it on them); "hold" — the UAVs hold the height they had at settling
     #: (the earlier behaviour: the robots' motion reloads a taut cable).
     settled_mode: Literal["unload", "hold"] = "unload"
     unload_fraction: Annotated[float, Meta(gt=0.0, lt=0.5, description="settled: cable force target, share of the bar weight")] = 0.05
@@ -762,14 +764,15 @@ class FormationController:
         return dict(rb=rb, xi_m=xi_m, xi_m_dot=xi_m_dot, s=s, s_dot=s_dot, theta=theta, theta_dot=theta_dot,
                     v_star=v_star, xi_star=D[0])
 
-    def _robot_cmd(self, rp: dict, gamma_ref: float, gamma_ref_dot: float):
+    def _robot_cmd(self, rp: dict, gamma_ref: float, gamma_ref_dot: float, dm_ref: float | None = None):
         L = self.L
         rb = rp["rb"]
+        dm_ref = self.geom.bar_length if dm_ref is None else dm_ref
         th = ns.robot_tanh(L.K_m2, rp["xi_star"], rp["xi_m"])
-        o = _robot_law(rb.J_dm, rb.J_gamma_m, rp["v_star"], th, rb.dm, self.geom.bar_length, gamma_ref, gamma_ref_dot,
+        o = _robot_law(rb.J_dm, rb.J_gamma_m, rp["v_star"], th, rb.dm, dm_ref, gamma_ref, gamma_ref_dot,
                        rb.gamma_m, L.K_m1, *self._k_dm, *self._k_gm, L.keep_order)
         (xs, ys), (xm, ym) = rp["xi_star"].tolist(), rp["xi_m"].tolist()
-        err = dict(xm=xs - xm, ym=ys - ym, dm=self.geom.bar_length - rb.dm, gammam=float(o[4]))
+        err = dict(xm=xs - xm, ym=ys - ym, dm=dm_ref - rb.dm, gammam=float(o[4]))
         return o[0:4], err
 
     def _path_gamma(self, rp: dict) -> float:
@@ -854,7 +857,17 @@ class FormationController:
         elif stage == SETTLED and rp is not None:
             v, status, d2 = self._settled(t, q, f, meas, rp, fdt)
             diag.update(d2)
-            vm, rerr = self._robot_cmd(rp, self._path_gamma(rp), rp["theta_dot"])
+            if L.settled_mode == "unload":
+                # the robots carry the bar in the formation they settled in: their distance and
+                # their line's offset from the path angle held (the bar rests across the two
+                # platforms; a change of either slides it on them)
+                rb = rp["rb"]
+                if "robots" not in self._hold:
+                    self._hold["robots"] = (tk.wrap_2pi(rb.gamma_m - self._path_gamma(rp)), rb.dm)
+                off, dm0 = self._hold["robots"]
+                vm, rerr = self._robot_cmd(rp, self._path_gamma(rp) + off, rp["theta_dot"], dm0)
+            else:
+                vm, rerr = self._robot_cmd(rp, self._path_gamma(rp), rp["theta_dot"])
         else:  # idle/failsafe handled above; a landing or settled stage that never saw the robots
             out = self.hold_output(t, stage, q)
             out.events = events

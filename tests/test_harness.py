@@ -230,8 +230,10 @@ def test_landing_swing_damping_closed_loop(c):
     following its velocity command, the x-y loop on the measured bar (slope k = k_ℓ,1 k_ℓ,2) and the
     damping term c give (s² + 2ζω0 s + ω0²)(s + k) + (c − k)s² = 0: for ω0 ≫ k, c the swing decays at
     σ ≈ ζω0 + (c − k)/2 — the measured-bar loop alone removes k/2 of the bar's own damping, c = 1/s
-    adds ≈ 0.4/s. The bar settles on the robots either way, within the touchdown tolerance."""
-    lp = LandingParams(swing_damping=c, swing_washout=4.0 if c else 0.0)
+    adds ≈ 0.4/s. The bar settles on the robots either way, within the touchdown tolerance. (The
+    paper's height reference, ``funnel = false``: the landing guard would hold the undamped bar,
+    c = 0, above the platforms until its swing is within ``touchdown_swing``.)"""
+    lp = LandingParams(swing_damping=c, swing_washout=4.0 if c else 0.0, funnel=False)
     bp = HangingBarParams(swing="coupled")
     r = run_harness(ControllerParams(a_l_gain=0.0), lp, bar=bp, duration=30.0, dt=DT, obstacles=None, wind=None,
                     initial=_landing_start())

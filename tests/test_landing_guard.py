@@ -129,3 +129,32 @@ def test_repeated_push_ends_in_a_hold_and_an_incomplete_outcome():
     events = [RunEvent(t=t, k=0, kind=k, detail=d, node="controller") for t, k, d in res["events"]]
     outcome, reason = decide(error="", events=events, mission=True, sim_time=120.0)
     assert outcome == "incomplete" and "landing held" in reason
+
+
+def _inputs(t, z, robots=True, age=0.0):
+    return lg.GuardInputs(t=t, bar_center=(0.0, 0.0, z), bar_yaw=math.pi / 2, h_pend=3.87, alpha=0.0,
+                          alpha_dot=0.0, z_m=H_R, robots_mid=(0.0, 0.0) if robots else None,
+                          robots_yaw=math.pi / 2 if robots else None, robots_age=age)
+
+
+@pytest.mark.parametrize("lost", ["missing", "stale"])
+def test_lost_platform_in_the_final_descent_goes_around(lost):
+    """The guard alone: aligned bar in its final descent (0.3 m above h_r), then the robots'
+    states disappear (or grow older than platform_timeout): a go-around, the reference climbs
+    at climb_rate toward the go-around height, and no new approach while they stay lost."""
+    L = LandingParams()
+    g = lg.LandingGuard(L, 2.0)
+    g.start(0.0, H_R + 0.3)
+    dt = 0.02
+    out = g.update(_inputs(0.0, H_R + 0.3), dt)
+    assert out.phase == lg.FINAL and not out.events
+    kw = dict(robots=False) if lost == "missing" else dict(age=2.0 * L.platform_timeout)
+    out = g.update(_inputs(dt, H_R + 0.3, **kw), dt)
+    assert out.phase == lg.GO_AROUND and out.events[0][0] == "go_around" and "platforms lost" in out.events[0][1]
+    z = [out.z_ref]
+    for k in range(2, 200):
+        out = g.update(_inputs(k * dt, H_R + 0.3, **kw), dt)
+        z.append(out.z_ref)
+    assert out.phase == lg.GO_AROUND
+    assert np.diff(z).max() <= L.climb_rate * dt + 1e-12
+    assert z[-1] == pytest.approx(H_R + L.go_around_height)
