@@ -23,8 +23,8 @@ recorded samples (the recorder samples every topic uniformly):
 - ``bar_ground_contacts`` / ``bar_body_contacts``: payload exchange periods that ended with a
   bar point on the ground / inside a robot's body (the counters of the last ``payload/state``,
   :mod:`barlift.sims.robot_body`); 0 for a clean landing. ``settled_slip_xy``: largest x-y
-  displacement of the bar centre relative to the robots' midpoint after settling (m; the bar
-  dragged on its platforms shows here).
+  displacement of the bar centre relative to the robots' midpoint after settling, in the frame
+  of the robots' line (m; the bar dragged on its platforms shows here).
 - ``d_band_fraction``: fraction of the navigation-stage samples with d in [d_min, d_max]
   (``controller/status`` d; band from ``run/meta``'s scenario ``controller.d_min/d_max`` if
   given, else [3, 5] m); ``d_nav_min``/``d_nav_max``.
@@ -525,8 +525,9 @@ def _interp(t_src: np.ndarray, x: np.ndarray, t_dst: np.ndarray) -> np.ndarray:
 
 
 def _settled_slip(rec: Recording, t_settled: float | None) -> float | None:
-    """Largest x-y displacement (m) of the bar centre relative to the robots' midpoint from
-    the settled time to the end (None if not settled): 0 for a bar carried without slipping."""
+    """Largest x-y displacement (m) of the bar centre relative to the robots' midpoint, in the
+    frame of the robots' line, from the settled time to the end (None if not settled): 0 for a
+    bar carried without slipping."""
     if t_settled is None or not rec.ugv:
         return None
     tp, c = rec.payload["t"], rec.payload["center"]
@@ -534,8 +535,14 @@ def _settled_slip(rec: Recording, t_settled: float | None) -> float | None:
     if not k.any():
         return None
     ids = sorted(rec.ugv)
-    mid = np.mean([_interp(rec.ugv[j]["t"], rec.ugv[j]["pos"], tp[k]) for j in ids], axis=0)
+    pos = [_interp(rec.ugv[j]["t"], rec.ugv[j]["pos"], tp[k]) for j in ids]
+    mid = np.mean(pos, axis=0)
     rel = c[k, :2] - mid
+    if len(pos) >= 2:  # in the frame of the robots' line (robot 1 -> robot 2): they turn on their path
+        line = pos[1] - pos[0]
+        g = np.arctan2(line[:, 1], line[:, 0])
+        cg, sg = np.cos(g), np.sin(g)
+        rel = np.stack([cg * rel[:, 0] + sg * rel[:, 1], -sg * rel[:, 0] + cg * rel[:, 1]], axis=1)
     return _f(np.max(np.linalg.norm(rel - rel[0], axis=1)))
 
 

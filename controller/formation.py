@@ -267,6 +267,7 @@ class LandingParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     clearance: Annotated[float, Meta(gt=0.0, description="h_c: the bar comes below h_r + h_c only when aligned, m")] = 0.5
     touchdown_yaw: Annotated[float, Meta(gt=0.0, description="aligned: bar yaw within this of the robots' line, rad")] = 0.15
     touchdown_swing: Annotated[float, Meta(gt=0.0, description="aligned: swing amplitude below this, m")] = 0.2
+    touchdown_end: Annotated[float, Meta(ge=0.0, description="aligned: each bar end within this of its robot's control point, m (0 = off)")] = 0.15
     funnel_slope: Annotated[float, Meta(ge=0.0, description="s: funnel height per metre of misplacement of a bar end, m/m")] = 1.0
     max_descent_rate: Annotated[float, Meta(gt=0.0, description="the bar-height reference descends at most this fast, m/s")] = 0.3
     final_descent_rate: Annotated[float, Meta(gt=0.0, description="slowest descent toward the funnel floor, m/s")] = 0.05
@@ -955,7 +956,8 @@ class FormationController:
             robots_yaw=None if lost else rb.gamma_m, robots_vel=None if lost or meas.qm_dot is None else
             meas.qm_dot.tolist(), bar_end_velocities=None if meas.bar_end_velocities is None else
             meas.bar_end_velocities.tolist(), contact=bool(meas.contact is not None and any(meas.contact)),
-            robots_age=float(meas.qm_age))
+            robots_age=float(meas.qm_age), bar_ends=None if meas.bar_ends is None else meas.bar_ends.tolist(),
+            robots=None if lost or meas.qm is None else meas.qm.tolist())
         go = self.guard.update(x, dt)
         self._guard_events = go.events
         if go.phase in (lg.GO_AROUND, lg.HOLD) and self.sup.stage == TOUCHDOWN:

@@ -11,6 +11,9 @@ formation controller (:mod:`barlift.controller.formation`) calls it in the ``lan
 Misalignment (all measured):
 
 - x-y: e_xy = ‖xy_ℓ − ξ_m‖ (m), bar centre vs the robots' midpoint;
+  — or, when larger, the larger distance e_end of a bar end from its robot's control point (the
+  platform's centre) scaled by tol_xy/``touchdown_end`` (0.15 m: an end 0.3 m off at the
+  go-around threshold is off the 0.5 × 0.4 m platform), which also sees the robots' spacing;
 - yaw: e_γ = |γ_ℓ − γ_m| (rad; wrapped modulo 2π with ``keep_order``, else modulo π), bar yaw
   (end 1 → end 2) vs the robots' line (robot 1 → robot 2);
 - swing: the amplitude A (m) of the bar's lateral pendulum, A = h·√(α_w² + (α̇/ω)²) with h the
@@ -86,7 +89,8 @@ class GuardInputs:
     (pendulum length); alpha, alpha_dot (rad, rad/s) lateral swing; z_m (m) the paper's landing
     reference; robots_mid (2,) m, robots_yaw γ_m rad, robots_vel (4,) m/s [robot 1, robot 2]
     (None: platforms lost); bar_end_velocities (2, 3) m/s or None; contact: any bar end resting
-    on its platform; robots_age (s) age of the oldest robot state.
+    on its platform; robots_age (s) age of the oldest robot state; bar_ends (2, 3) m and robots
+    (4,) m [control point 1, control point 2] (None: the end test is off).
     """
 
     t: float
@@ -102,6 +106,8 @@ class GuardInputs:
     bar_end_velocities: object | None = None
     contact: bool = False
     robots_age: float = 0.0
+    bar_ends: object | None = None
+    robots: tuple[float, float, float, float] | None = None
 
 
 @dataclass
@@ -156,6 +162,12 @@ class LandingGuard:
         else:
             e_xy = math.hypot(xl[0] - x.robots_mid[0], xl[1] - x.robots_mid[1])
             e_yaw = abs(_wrap(x.bar_yaw - x.robots_yaw, 2.0 * math.pi if L.keep_order else math.pi))
+            if x.bar_ends is not None and x.robots is not None and L.touchdown_end > 0.0:
+                # each bar end over its robot's control point (the platform's centre): beyond the
+                # centre's x-y and the yaw this sees the robots' spacing; scaled to the x-y tolerance
+                be, r = x.bar_ends, x.robots
+                e_end = max(math.hypot(be[j][0] - r[2 * j], be[j][1] - r[2 * j + 1]) for j in (0, 1))
+                e_xy = max(e_xy, e_end * L.touchdown_xy / L.touchdown_end)
         tau = L.swing_washout if L.swing_washout > 0.0 else 4.0
         a = float(x.alpha)
         if self._alpha_lp is None or dt <= 0.0:
