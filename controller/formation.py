@@ -267,6 +267,7 @@ class LandingParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     clearance: Annotated[float, Meta(gt=0.0, description="h_c: the bar comes below h_r + h_c only when aligned, m")] = 0.5
     touchdown_yaw: Annotated[float, Meta(gt=0.0, description="aligned: bar yaw within this of the robots' line, rad")] = 0.15
     touchdown_swing: Annotated[float, Meta(gt=0.0, description="aligned: swing amplitude below this, m")] = 0.2
+    swing_end_velocity: bool = False  # landing guard: the swing also from the bar ends' velocity (controller/landing.py)
     touchdown_end: Annotated[float, Meta(ge=0.0, description="aligned: each bar end within this of its robot's control point, m (0 = off)")] = 0.15
     funnel_slope: Annotated[float, Meta(ge=0.0, description="s: funnel height per metre of misplacement of a bar end, m/m")] = 1.0
     max_descent_rate: Annotated[float, Meta(gt=0.0, description="the bar-height reference descends at most this fast, m/s")] = 0.3

@@ -19,9 +19,12 @@ Misalignment (all measured):
 - swing: the amplitude A (m) of the bar's lateral pendulum, A = h·√(α_w² + (α̇/ω)²) with h the
   suspension height of the bar model, ω = √(g/h) its pendulum frequency and α_w the washed-out
   swing angle (high-pass, τ = ``swing_washout`` or 4 s: a steady lean in a turn or in the
-  wind is no swing), and the bar ends' horizontal velocity relative to their robots v_rel
-  (m/s) counted as the amplitude v_rel/ω of a swing with that peak velocity; the larger of the
-  two. (Energy of a harmonic swing: A² = x² + (ẋ/ω)².)
+  wind is no swing) — with ``swing_end_velocity`` also the bar ends' horizontal velocity
+  relative to the robots' mean velocity v_rel (m/s) counted as the amplitude v_rel/ω of a swing
+  with that peak velocity, the larger of the two. (Energy of a harmonic swing: A² = x² +
+  (ẋ/ω)².) The end-velocity part is off by default: with the quadrotors (paper-quad) the bar
+  surges along the robots' path at ≈ 3 rad/s, ±0.3–0.4 m/s, an oscillation of ≈ ±0.13 m that
+  v/ω (ω = √(g/h) ≈ 1.6 rad/s) counts twice; α measures the lateral swing itself.
 
 The funnel. The allowed bar-centre height above the platform tops (h_r) is
 
@@ -179,10 +182,11 @@ class LandingGuard:
         w = math.sqrt(self.g / h)
         aw = a - self._alpha_lp
         amp = h * math.hypot(aw, float(x.alpha_dot) / w)
-        if x.bar_end_velocities is not None and x.robots_vel is not None:
+        if L.swing_end_velocity and x.bar_end_velocities is not None and x.robots_vel is not None:
             ev, rv = x.bar_end_velocities, x.robots_vel
+            vm = (0.5 * (rv[0] + rv[2]), 0.5 * (rv[1] + rv[3]))
             for j in (0, 1):
-                vr = math.hypot(ev[j][0] - rv[2 * j], ev[j][1] - rv[2 * j + 1])
+                vr = math.hypot(ev[j][0] - vm[0], ev[j][1] - vm[1])
                 amp = max(amp, vr / w)
         return e_xy, e_yaw, amp
 
