@@ -3,7 +3,7 @@
     python bench/paper_rtf.py [--runs N] [--duration S] [--only mp|mp-grouped|inproc] [--profile]
     python bench/paper_rtf.py --exchange [--exchange-duration S] [--periods 1,2,4,5]
 
-1. The paper scenario (``scenarios/paper.toml``: 200 s, or settled + 5 s) in lockstep,
+1. The paper scenario (``scenarios/paper.toml``: 200 s, or settled + 10 s) in lockstep,
    multi-process over Zenoh (one OS process per node, the default deployment: 9 workers),
    multi-process with each vehicle and its adaptation stage in one process (``GROUPED``: 7
    workers) and ``--inproc`` (every node in one process), each recorded to MCAP as ``barlift

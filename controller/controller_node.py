@@ -26,7 +26,9 @@ command. A command is applied once (by its id); commands sent faster than one pe
 Outputs every step: ``uav/1/cmd_vel``, ``uav/2/cmd_vel`` (v_c,i: world velocity and yaw rate),
 ``ugv/1/cmd_vel``, ``ugv/2/cmd_vel`` (v_m,c,j: world control-point velocity),
 ``controller/status`` (:class:`barlift.bus.messages.ControllerStatus`). Events on
-``run/events``: ``stage_switch``, ``touchdown``, ``settled``, ``failsafe``.
+``run/events``: ``stage_switch``, ``touchdown``, ``settled``, ``failsafe``, and from the
+landing guard (controller/landing.py) ``go_around``, ``landing_hold``; ``settle_lost`` when a
+settle breaks.
 
 Failsafe (latched, zero velocity commands = hover / hold): in realtime mode when, after
 ``controller.startup_grace`` s, a UAV state — or the payload / a robot state once it has been
@@ -301,6 +303,8 @@ class ControllerNode(Node):
             meas.contact = (bool(ps.in_contact[0]), bool(ps.in_contact[1]))
             meas.contact_force = (float(ps.contact_force[0]), float(ps.contact_force[1]))
         meas.qm, meas.qm_dot = self._robot_state(t, inputs)
+        if meas.qm is not None:  # the landing guard's lost-platform test
+            meas.qm_age = max(0.0, float(t) - min(inputs["ugv/1/state"].t, inputs["ugv/2/state"].t))
         ob = inputs.get("env/obstacles")
         if ob is not None and len(ob.positions):
             n = len(ob.positions)
