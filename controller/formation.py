@@ -268,7 +268,11 @@ class LandingParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     touchdown_yaw: Annotated[float, Meta(gt=0.0, description="aligned: bar yaw within this of the robots' line, rad")] = 0.15
     touchdown_swing: Annotated[float, Meta(gt=0.0, description="aligned: swing amplitude below this, m")] = 0.2
     swing_end_velocity: bool = False  # landing guard: the swing also from the bar ends' velocity (controller/landing.py)
-    touchdown_end: Annotated[float, Meta(ge=0.0, description="aligned: each bar end within this of its robot's control point, m (0 = off)")] = 0.15
+    #: off by default: the distance of a bar end from its robot's control point mixes the along-
+    #: track play of the platform (0.25 m half-length) with the across-track one (0.2 m); with
+    #: the quadrotors the robots' spacing drifts to ≈ 2.3 m (ends 0.15–0.19 m along-track from
+    #: the control points, still on the platforms) and 0.15 m never let the bar down
+    touchdown_end: Annotated[float, Meta(ge=0.0, description="aligned: each bar end within this of its robot's control point, m (0 = off)")] = 0.0
     funnel_slope: Annotated[float, Meta(ge=0.0, description="s: funnel height per metre of misplacement of a bar end, m/m")] = 1.0
     max_descent_rate: Annotated[float, Meta(gt=0.0, description="the bar-height reference descends at most this fast, m/s")] = 0.3
     final_descent_rate: Annotated[float, Meta(gt=0.0, description="slowest descent toward the funnel floor, m/s")] = 0.05

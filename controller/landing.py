@@ -12,8 +12,8 @@ Misalignment (all measured):
 
 - x-y: e_xy = ‖xy_ℓ − ξ_m‖ (m), bar centre vs the robots' midpoint;
   — or, when larger, the larger distance e_end of a bar end from its robot's control point (the
-  platform's centre) scaled by tol_xy/``touchdown_end`` (0.15 m: an end 0.3 m off at the
-  go-around threshold is off the 0.5 × 0.4 m platform), which also sees the robots' spacing;
+  platform's centre) scaled by tol_xy/``touchdown_end`` (off by default, 0), which also sees
+  the robots' spacing;
 - yaw: e_γ = |γ_ℓ − γ_m| (rad; wrapped modulo 2π with ``keep_order``, else modulo π), bar yaw
   (end 1 → end 2) vs the robots' line (robot 1 → robot 2);
 - swing: the amplitude A (m) of the bar's lateral pendulum, A = h·√(α_w² + (α̇/ω)²) with h the
