@@ -278,7 +278,11 @@ class LandingParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     final_descent_rate: Annotated[float, Meta(gt=0.0, description="slowest descent toward the funnel floor, m/s")] = 0.05
     funnel_tau: Annotated[float, Meta(ge=0.0, description="descent speed ≤ (distance to the funnel floor)/τ, s (0 = off)")] = 2.0
     climb_rate: Annotated[float, Meta(gt=0.0, description="the reference climbs (funnel, go-around) at most this fast, m/s")] = 0.3
-    go_around_factor: Annotated[float, Meta(ge=1.0, description="final descent aborted beyond this × the touchdown tolerances")] = 2.0
+    #: 2.5: with touchdown_xy = 0.1 m the final descent is aborted when the bar centre is 0.25 m
+    #: off, the half-length of the robots' platforms (0.5 m along the robots' line, along which
+    #: the bar lies): beyond it an end can leave its platform. 2.0 aborted the quadrotors'
+    #: landing (paper-quad) on a 0.20 m surge at touchdown with both ends still on the platforms.
+    go_around_factor: Annotated[float, Meta(ge=1.0, description="final descent aborted beyond this × the touchdown tolerances")] = 2.5
     go_around_height: Annotated[float, Meta(gt=0.0, description="go-around / hold height of the bar above h_r, m")] = 1.0
     realign_time: Annotated[float, Meta(ge=0.0, description="aligned this long after a go-around before a new approach, s")] = 1.0
     max_go_arounds: Annotated[int, Meta(ge=0, description="go-arounds before the landing is held (outcome incomplete)")] = 3
