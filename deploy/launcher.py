@@ -771,6 +771,13 @@ class _MultiProcessRun:
         # every node's liveliness token must be up before t = 0
         deadline = time.monotonic() + L.sc.deploy.start_timeout
         while not set(L.nodes) <= self.alive_now | {n.name for n in self.local_nodes}:
+            if L._stop_reason:
+                return self.fail(L._stop_reason)
+            dead = [p for p, c in children.items() if c.poll() is not None]
+            if dead:  # a worker that gave up (or crashed) after the barrier: its token never comes
+                detail = "; ".join(f"{p}: {self.logs[p].read_text(errors='replace')[-2000:]}" for p in dead)
+                self.lost.extend(n for p in dead for n in L.procs[p])
+                return self.fail(f"start failed (a process exited before its nodes' liveliness came up): {dead} {detail}")
             if time.monotonic() > deadline:
                 missing = sorted(set(L.nodes) - self.alive_now)
                 return self.fail(f"no liveliness from nodes {missing}")
@@ -904,8 +911,10 @@ class _MultiProcessRun:
             rq.sample(proc, getattr(c, "pid", None), now)
         rq.sample(LAUNCHER, os.getpid(), now)
 
-        def waited(name: str, window: float) -> float:  # name: a process, or a node of one
-            return rq.waited(self.node_proc.get(name, name), window, now)
+        def waited(name: str, window: float) -> float:
+            # name: a process, or a node of one; a heartbeat is late when either end was starved
+            # (the launcher's own Zenoh threads receive it)
+            return max(rq.waited(self.node_proc.get(name, name), window, now), rq.waited(LAUNCHER, window, now))
 
         return self.watchdog.check(now, health, silent, self.L._held_until(self.t_go, health), waited)
 
