@@ -436,10 +436,18 @@ class RecorderProcess:
         """A sample arrived (bus bytes)."""
         if self.closed or not self._filter.wants(topic, stamp):
             return
+        self.put_selected(topic, stamp, data)
+
+    def put_selected(self, topic: str, stamp: int | None, data: bytes) -> None:
+        """:meth:`put` of a sample the caller found recorded by the same rule (the in-process
+        bus: :meth:`barlift.bus.engine.LocalTransport.publisher`)."""
+        if self.closed:
+            return
         if topic == "controller/status":
             self._status = data
-        self._buf.append((topic, stamp, data))
-        if len(self._buf) >= self.BATCH:
+        buf = self._buf
+        buf.append((topic, stamp, data))
+        if len(buf) >= self.BATCH:
             self._send()
 
     def _send(self) -> None:

@@ -58,6 +58,17 @@ def decode(topic: str, data: bytes, typ: type | None = None):
         raise DecodeError(f"{topic}: {e}") from None
 
 
+#: what a raw decoder (:func:`raw_decoder`) raises on a payload :func:`decode` refuses
+DECODE_ERRORS = (msgspec.DecodeError, msgspec.ValidationError)
+
+
+def raw_decoder(topic: str):
+    """The ``bytes -> message`` function :func:`decode` applies for ``topic``, for hot paths that
+    decode many samples of one topic: it raises one of :data:`DECODE_ERRORS` where
+    :func:`decode` raises :class:`DecodeError`."""
+    return _decoder(topic_type(topic)).decode
+
+
 def roundtrip(topic: str, msg):
     """Encode then decode, as a message crossing the bus would (used by the in-process bus)."""
     return decode(topic, encode(msg))
@@ -78,4 +89,4 @@ def unpack_stamp(att) -> int | None:
     return _STAMP.unpack(b)[0]
 
 
-__all__ = ["DecodeError", "Msg", "decode", "encode", "pack_stamp", "roundtrip", "to_json", "topic_type", "unpack_stamp"]
+__all__ = ["DECODE_ERRORS", "DecodeError", "Msg", "decode", "encode", "pack_stamp", "raw_decoder", "roundtrip", "to_json", "topic_type", "unpack_stamp"]

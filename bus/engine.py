@@ -198,6 +198,12 @@ class Transport:
     def publish(self, topic: str, stamp: int, msg, periodic: bool) -> None:
         raise NotImplementedError
 
+    def publisher(self, topic: str):
+        """``callable(stamp, msg)`` that publishes a periodic output of ``topic`` (a stamp some
+        consumer or the recorder uses): :meth:`publish`, looked up at each call (a transport
+        may be wrapped after the engine was built). Called by the engine after :meth:`attach`."""
+        return lambda stamp, msg: self.publish(topic, stamp, msg, True)
+
     def close(self) -> None:
         pass
 
@@ -205,15 +211,48 @@ class Transport:
 class LocalTransport(Transport):
     """In-memory bus: same semantics as Zenoh (encode → decode, validation, drop and count)."""
 
-    def __init__(self, sink=None):
+    def __init__(self, sink=None, selected=None):
         #: optional callable(topic, stamp, data_bytes) — the recorder
         self.sink = sink
+        #: optional: the same recorder without its own selection (``put_selected``), for the
+        #: samples :meth:`publisher` already found recorded by the same rule
+        self.selected = selected
 
     def publish(self, topic, stamp, msg, periodic):
         data = codec.encode(msg)
         self.engine.deliver(topic, stamp, data)
         if self.sink is not None:
             self.sink(topic, stamp, data)
+
+    def publisher(self, topic: str):
+        """Lockstep: :meth:`publish` of a periodic output unrolled for ``topic`` (the hot path
+        of an in-process run) — encode, :meth:`ProcessEngine._deliver_lockstep` over the
+        topic's route, and the recorder only for the stamps it keeps (``Plan.stamp_map(topic,
+        recorded)``, the rule its own filter applies). The same calls in the same order as
+        :meth:`publish`, without the ones that would return at once. A subclass that overrides
+        :meth:`publish`, a realtime run or a sink set after the engine was built: :meth:`publish`."""
+        eng = self.engine
+        if type(self).publish is not LocalTransport.publish or eng.mode == "realtime" or topic == "run/events":
+            return super().publisher(topic)
+        encode = codec.encode
+        route = eng._routes.get(topic)
+        deliver = eng._deliver_lockstep
+        sink = self.sink
+        put = self.selected or sink
+        rec = eng.plan.stamp_map(topic, recorded) if sink is not None and topic in eng.plan.record else None
+        tbl, L, pp = (rec.table, rec.L, rec.pp) if rec is not None else (None, 1, 1)
+
+        def publish(stamp, msg):
+            if self.sink is not sink:  # replaced since: the general path
+                self.publish(topic, stamp, msg, True)
+                return
+            data = encode(msg)
+            if route:
+                deliver(topic, stamp, data, route)
+            if rec is not None and (tbl[(stamp % L) // pp] if tbl is not None and not stamp % pp else rec(stamp)):
+                put(topic, stamp, data)
+
+        return publish
 
 
 class Runner:
@@ -251,13 +290,39 @@ class Runner:
         # precomputed port lists (hot path)
         self._ins = [(tp, pp, self.buf[tp]) for tp, pp in self.in_periods.items() if pp is not None]
         self._gather = [(tp, None if pp is None else self.buf[tp]) for tp, pp in self.in_periods.items()]
-        #: (topic, output period, is a stamp used: Plan.stamp_map) per output
-        self._outs = [(tp, self.spec.topic_period(tp), plan.stamp_map(tp)) for tp in self.spec.outputs]
+        #: (topic, output period, is a stamp used: Plan.stamp_map, its publisher) per output;
+        #: the publishers are the transport's (:meth:`bind`)
+        self._outs = [(tp, self.spec.topic_period(tp), plan.stamp_map(tp), None) for tp in self.spec.outputs]
         self._spor = frozenset(tp for tp in self.spec.sporadic if tp != "run/events")
-        self.need: dict[str, int] = {}
+        self.need: dict[str, int] = {tp: 0 for tp, _, _ in self._ins}
         self.nmiss = 0
         self._prunes = 0
         self.prune()
+
+    def bind(self, transport: Transport) -> None:
+        """Take each output's publisher from the transport (attached to the engine); lockstep:
+        tabulate what each step publishes (:meth:`_lockstep_schedule`)."""
+        self._outs = [(tp, po, used, transport.publisher(tp)) for tp, po, used, _ in self._outs]
+        self._sched = None if self.engine.mode == "realtime" else self._lockstep_schedule()
+
+    def _lockstep_schedule(self) -> tuple[int, list] | None:
+        """(K, entries): in lockstep the outputs a step publishes depend only on its stamp
+        t = k P modulo L, the common period of the outputs' stamp maps (:meth:`Plan.stamp_map`):
+        entry k mod K (K = L / P) lists (topic, publisher) of the outputs due at that stamp (a
+        multiple of their own period), the publisher None for a stamp no one uses — what
+        :meth:`_publish` evaluates per output otherwise. None if K > 4096."""
+        P = self.P
+        L = P
+        for _, po, used, _ in self._outs:
+            L = math.lcm(L, po, used.L)
+        K = L // P
+        if K > 4096:
+            return None
+        entries = []
+        for k in range(K):
+            s = k * P
+            entries.append(tuple((tp, pub if used(s) else None) for tp, po, used, pub in self._outs if not s % po))
+        return K, entries
 
     # -- lockstep ------------------------------------------------------------------------
     def wants(self, topic: str, s: int) -> bool:
@@ -292,22 +357,27 @@ class Runner:
         stamp, in O(1) per step however many later samples a producer that runs ahead (one
         with no inputs, multi-process) has already delivered."""
         t, need = self.t, self.need
-        self._prunes += 1
-        sweep = not self._prunes & 4095  # now and then: stray stamps off the grid (foreign publishers)
         n = 0
         for tp, pp, b in self._ins:
             keep = (t // pp) * pp
-            old = need.get(tp, keep)
-            need[tp] = keep
-            if old < keep and b:
-                for s in range(old, keep, pp):
-                    b.pop(s, None)
-            if sweep and b:
-                for s in [s for s in b if s < keep]:
-                    del b[s]
+            old = need[tp]
+            if old != keep:  # (t only grows: old < keep)
+                need[tp] = keep
+                if b:
+                    if keep - old == pp:
+                        b.pop(old, None)
+                    else:
+                        for s in range(old, keep, pp):
+                            b.pop(s, None)
             if keep not in b:
                 n += 1
         self.nmiss = n
+        self._prunes += 1
+        if not self._prunes & 4095:  # now and then: stray stamps off the grid (foreign publishers)
+            for tp, _, b in self._ins:
+                keep = need[tp]
+                for s in [s for s in b if s < keep]:
+                    del b[s]
 
     # -- realtime ------------------------------------------------------------------------
     def gather_realtime(self, now: float) -> dict:
@@ -333,11 +403,23 @@ class Runner:
         when the step crossed one."""
         eng = self.engine
         node = self.node
-        for ev in node.take_events():
-            eng.publish_event(ev, stamp)
-        publish = eng.transport.publish
+        if node._events:
+            for ev in node.take_events():
+                eng.publish_event(ev, stamp)
+        sched = self._sched
+        if sched is not None:  # lockstep (prev is None or stamp - P): the tabulated outputs
+            for topic, pub in sched[1][(stamp // self.P) % sched[0]]:
+                msg = outs.get(topic)
+                if msg is None:
+                    if topic not in outs:
+                        raise RuntimeError(f"node {node.name} did not produce its output {topic} at t = {stamp * self.plan.tick}")
+                    continue
+                if pub is not None:
+                    pub(stamp, msg)
+            self._publish_sporadic(outs, stamp)
+            return
         realtime = eng.mode == "realtime"
-        for topic, po, used in self._outs:
+        for topic, po, used, pub in self._outs:
             if stamp % po and (prev is None or stamp // po == prev // po):
                 continue
             msg = outs.get(topic)
@@ -348,9 +430,13 @@ class Runner:
                     raise RuntimeError(f"node {node.name} did not produce its output {topic} at t = {stamp * self.plan.tick}")
                 continue  # ``{topic: None}``: nothing to publish yet (consumers wait, as for a missing producer)
             if realtime or used(stamp):
-                publish(topic, stamp, msg, True)
+                pub(stamp, msg)
+        self._publish_sporadic(outs, stamp)
+
+    def _publish_sporadic(self, outs: dict, stamp: int) -> None:
         spor = self._spor
         if spor:
+            publish = self.engine.transport.publish
             for topic, msg in outs.items():
                 if topic in spor:
                     publish(topic, stamp, msg, False)
@@ -436,6 +522,8 @@ class ProcessEngine:
                 pp = r.in_periods[tp]
                 if pp is not None:
                     self._routes.setdefault(tp, []).append((r, pp, r.P, r.buf[tp]))
+        #: topic -> codec.raw_decoder(topic) (lockstep delivery)
+        self._decoders: dict = {}
         self.abort_reason: str | None = None
         self.t0_wall: float | None = None
         #: time.monotonic() at :meth:`start` (None before: warming up, waiting for the start)
@@ -443,6 +531,8 @@ class ProcessEngine:
         self.events: list[RunEvent] = []
         self.on_event = None  # callable(RunEvent) for the launcher
         transport.attach(self)
+        for r in self.runners:
+            r.bind(transport)
 
     # -- delivery (any thread) -------------------------------------------------------------
     def deliver(self, topic: str, stamp: int | None, data: bytes) -> None:
@@ -490,15 +580,19 @@ class ProcessEngine:
         with self.lock:
             msg = None
             for r, pp, P, b in route:
-                if takes(stamp, pp, P, r.t):
+                # takes(stamp, pp, P, r.t), inlined
+                if stamp >= (r.t // pp) * pp and -(-stamp // P) * P < stamp + pp:
                     if msg is None:
+                        dec = self._decoders.get(topic)
+                        if dec is None:
+                            dec = self._decoders[topic] = codec.raw_decoder(topic)
                         try:
-                            msg = codec.decode(topic, data)
-                        except codec.DecodeError:
+                            msg = dec(data)
+                        except codec.DECODE_ERRORS:
                             for r2, *_ in route:
                                 r2.dropped[topic] = r2.dropped.get(topic, 0) + 1
                             return
-                    if stamp not in b and r.need.get(topic) == stamp:
+                    if stamp not in b and r.need[topic] == stamp:
                         r.nmiss -= 1
                     b[stamp] = msg
             if msg is not None and self.cond._waiters:  # nobody waits in-process or on a polling transport
@@ -622,10 +716,15 @@ class ProcessEngine:
         monotonic = time.monotonic
         # a transport that polls (Zenoh inboxes) is read by this thread when no node can step
         polls = getattr(self.transport, "polls", False)
+        rt_factor = self.rt_factor
+        stepped = None  # the runner that stepped last: pruned under the lock of the next pass
         while True:
             if self.abort_reason is not None:
                 raise Abort(self.abort_reason)
             with lock:
+                if stepped is not None:
+                    stepped.prune()
+                    stepped = None
                 best = None
                 bt = 0
                 for r in runners:
@@ -644,14 +743,13 @@ class ProcessEngine:
                 if polls:
                     self.transport.poll(0.05)
             else:
-                if self.rt_factor > 0:
-                    due = self.t0_wall + bt * tick / self.rt_factor
+                if rt_factor > 0:
+                    due = self.t0_wall + bt * tick / rt_factor
                     delay = due - time.time()
                     if delay > 0:
                         time.sleep(delay)
                 best.step(inputs)
-                with lock:
-                    best.prune()
+                stepped = best
             now = monotonic()
             if now >= next_status:
                 next_status = now + self.status_interval

@@ -1141,6 +1141,12 @@ def _rotate(p: np.ndarray, origin: np.ndarray, u: np.ndarray, th: float) -> np.n
     return origin + r * c + np.cross(u, r) * s + np.outer(r @ u, u) * (1.0 - c)
 
 
+#: :meth:`Payload.settle` results (positions) by :meth:`Payload._settle_key`: the static hang is
+#: computed once per process (the vehicles' initial load and the payload node's initial state
+#: are the same relaxation), and the worker zygote's is inherited by every worker it forks
+_SETTLED: dict[bytes, np.ndarray] = {}
+
+
 class Payload:
     """Two lumped-mass cables and a bar (see module docstring).
 
@@ -1310,15 +1316,34 @@ class Payload:
         velocities are zeroed. The equilibrium is the model's own (β vanishes at rest)."""
         beta = 2.0 * math.sqrt(self.g / self.params.cable_length) if rate is None else float(rate)
         self.prm[_BETA] = beta
+        key = self._settle_key(duration, wind, platforms)
+        done = _SETTLED.get(key)
         try:
-            att_v = np.zeros((2, 3))
-            n = max(1, int(round(duration / 0.01)))
-            for _ in range(n):
-                self.step(0.01, self.attach, att_v, platforms, wind, advance_attach=False)
+            if done is not None:  # the same relaxation from the same state: its result
+                self.pos[:] = done
+            else:
+                att_v = np.zeros((2, 3))
+                n = max(1, int(round(duration / 0.01)))
+                for _ in range(n):
+                    self.step(0.01, self.attach, att_v, platforms, wind, advance_attach=False)
+                if len(_SETTLED) >= 16:
+                    _SETTLED.clear()
+                _SETTLED[key] = self.pos.copy()
         finally:
             self.prm[_BETA] = 0.0
         self.vel[:] = 0.0
         self.t = 0.0
+        self.attach_vel[:] = 0.0
+
+    def _settle_key(self, duration, wind, platforms) -> bytes:
+        """Everything :meth:`settle` depends on: the state, the attachment points, the packed
+        parameters (with β), the masses, the inner step and the relaxation's inputs."""
+        import msgspec
+
+        arrs = [np.ascontiguousarray(a, dtype=np.float64).tobytes() for a in
+                (self.pos, self.vel, self.attach, self.prm, self.mass,
+                 np.zeros(0) if wind is None else wind, np.zeros(0) if platforms is None else platforms)]
+        return msgspec.msgpack.encode((self.params, float(duration), wind is None, platforms is None, arrs))
 
     # ---------------------------------------------------------------- stepping
     def inner_steps(self, dt: float) -> tuple[int, float]:
