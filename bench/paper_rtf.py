@@ -1,14 +1,21 @@
-"""Paper scenario benchmark: wall time and real-time factor of the full run (issue 7, Measure).
+"""Paper scenario benchmark: wall time and real-time factor of the full run (issues 7 and 18).
 
-    python bench/paper_rtf.py [--runs N] [--duration S] [--only mp|mp-grouped|inproc] [--profile]
+    python bench/paper_rtf.py [--runs N] [--duration S] [--only mp|mp-grouped|inproc] [--set K=V]...
+    python bench/paper_rtf.py --profile [--runs N] [--duration S] [--only ...]
     python bench/paper_rtf.py --exchange [--exchange-duration S] [--periods 1,2,4,5]
 
-1. The paper scenario (``scenarios/paper.toml``: 200 s, or settled + 5 s) in lockstep,
-   multi-process over Zenoh (one OS process per node, the default deployment: 9 workers),
-   multi-process with each vehicle and its adaptation stage in one process (``GROUPED``: 7
-   workers) and ``--inproc`` (every node in one process), each recorded to MCAP as ``barlift
-   run`` does; medians of ``--runs`` runs (default 3) of wall time and real-time factor.
-2. ``--profile``: where the time goes, from the nodes' own ``node/NAME/status`` figures in each
+1. As a user runs it: ``barlift run paper [--inproc] --quiet --record F`` as a process of its
+   own, the paper scenario (``scenarios/paper.toml``: 200 s, or settled + 5 s) in lockstep,
+   multi-process (one OS process per node, the default deployment: 9 workers) and in-process
+   (``--inproc``; ``--only mp-grouped``: each vehicle and its adaptation stage in one process,
+   ``GROUPED``, 7 workers), recorded to MCAP. Per deployment, after one untimed 10 ms run that
+   makes sure the compiled kernels are cached: ``--runs`` (default 3) 10 ms runs (what start-up
+   and the closing part cost: a run of one controller period) and ``--runs`` full runs; medians
+   of the whole process's wall time (start-up and closing included) and real-time factor, of
+   the run's own real-time factor (from t = 0 to the end of the last step, as ``barlift run``
+   prints it), of the time outside the loop (whole process minus the loop) and of the CPU time
+   of the process and its children; the load average (``os.getloadavg``, 1 min) beside each run.
+2. ``--profile``: in this process (the launcher's API), where the time goes, from the nodes' own ``node/NAME/status`` figures in each
    recording (``wall_per_step`` × ``steps`` = time inside ``Node.step``): physics (the uav and
    payload nodes), the adaptation stage (autopilot nodes), the controller, the other nodes (env,
    ugvs, viz); and, in-process, the recorder (time the nodes' process spends handing samples to
@@ -25,7 +32,11 @@
 from __future__ import annotations
 
 import argparse
+import os
+import re
+import resource
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -64,14 +75,16 @@ def run_once(overrides: list[str], inproc: bool, record: str, time_recorder: boo
         def open_timed():
             opened()
             r = la.recorder
-            put = r.put
+            # the in-process bus hands the samples it found recorded to put_selected (put ends there too)
+            name = "put_selected" if hasattr(r, "put_selected") else "put"
+            put = getattr(r, name)
 
             def timed(topic, stamp, data):
                 t0 = time.perf_counter()
                 put(topic, stamp, data)
                 rec_time[0] += time.perf_counter() - t0
 
-            r.put = timed
+            setattr(r, name, timed)
 
         la._open_recorder = open_timed
     if inproc:
@@ -129,6 +142,66 @@ def profile_table(label: str, run: dict, inproc: bool) -> str:
         lines.append("  multi-process: nodes step in parallel (2 cores); the rest of each process's wall time is")
         lines.append("  waiting for its inputs (Zenoh hops, the other processes' steps); the recorder runs in the launcher")
     return "\n".join(lines)
+
+
+_LOOP = re.compile(r"sim ([0-9.]+) s in ([0-9.]+) s wall \(([0-9.]+)x real time(?:; from t = 0 to the end ([0-9.]+) s)?")
+
+
+def run_process(overrides: list[str], inproc: bool, record: str) -> dict:
+    """``barlift run paper`` as a process of its own (``python -m barlift.deploy.cli``): the
+    whole process's wall time (perf_counter around it) and CPU time (it and its children), the
+    sim time and the loop time it prints, its exit status and the 1-min load average before."""
+    cmd = [sys.executable, "-m", "barlift.deploy.cli", "run", "paper", "--quiet", "--record", record]
+    cmd += ["--inproc"] if inproc else []
+    for ov in overrides:
+        cmd += ["--set", ov]
+    load = os.getloadavg()[0]
+    ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    p = subprocess.run(cmd, capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    ru1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (ru1.ru_utime - ru0.ru_utime) + (ru1.ru_stime - ru0.ru_stime)
+    m = _LOOP.search(p.stderr)
+    sim = float(m.group(1)) if m else 0.0
+    loop = float(m.group(4)) if m and m.group(4) else 0.0
+    ok = p.returncode in (0, 3) and m is not None  # 3: a short run ends without settling (incomplete)
+    return {"ok": ok, "rc": p.returncode, "wall": wall, "cpu": cpu, "sim": sim, "loop": loop, "load": load,
+            "rtf": sim / wall if wall > 0 else 0.0, "loop_rtf": sim / loop if loop > 0 else 0.0,
+            "outside": wall - loop, "reason": "" if ok else p.stderr[-600:]}
+
+
+def bench_processes(args) -> None:
+    """Item 1 of the module docstring: whole-process figures, medians of ``--runs``."""
+    extra = list(args.set or [])
+    full = ([f"run.duration={args.duration}"] if args.duration else []) + extra
+    short = ["run.duration=0.01"] + extra
+    modes = [m for m in DEPLOYMENTS if (m[1] == args.only if args.only else m[1] != "mp-grouped")]
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="paper-rtf-") as tmp:
+        for label, name, inproc, dep in modes:
+            run_process(short + dep, inproc, str(Path(tmp) / f"{name}-warm.mcap"))  # kernels cached
+            for kind, ov in (("10 ms run", short), ("full run", full)):
+                rs = []
+                for i in range(args.runs):
+                    r = run_process(ov + dep, inproc, str(Path(tmp) / f"{name}-{i}.mcap"))
+                    rs.append(r)
+                    status = "ok" if r["ok"] else f"FAILED (exit {r['rc']}): {r['reason'][-300:]}"
+                    print(f"{label:14s} {kind:9s} {i + 1}/{args.runs}: wall {r['wall']:7.2f} s  cpu {r['cpu']:7.2f} s  "
+                          f"sim {r['sim']:7.2f} s  loop {r['loop']:7.2f} s  outside {r['outside']:5.2f} s  "
+                          f"RTF {r['rtf']:6.2f}x (loop {r['loop_rtf']:6.2f}x)  load {r['load']:5.2f}  {status}",
+                          file=sys.stderr, flush=True)
+                rows.append((label, kind, rs))
+    print(f"\npaper scenario, lockstep, `barlift run paper [--inproc] --quiet --record F` as a process; "
+          f"medians of {args.runs} run(s); {os.cpu_count()} CPUs; load average (1 min) beside each")
+    print(f"{'deployment':14s} {'run':9s} {'sim s':>7s} {'wall s':>7s} {'RTF':>7s} {'loop s':>7s} {'loop RTF':>8s} "
+          f"{'outside s':>9s} {'CPU s':>7s}  load (each run)")
+    for label, kind, rs in rows:
+        med = {k: statistics.median(r[k] for r in rs) for k in ("sim", "wall", "rtf", "loop", "loop_rtf", "outside", "cpu")}
+        loads = ", ".join(f"{r['load']:.1f}" for r in rs)
+        print(f"{label:14s} {kind:9s} {med['sim']:7.2f} {med['wall']:7.2f} {med['rtf']:6.2f}x {med['loop']:7.2f} "
+              f"{med['loop_rtf']:7.2f}x {med['outside']:9.2f} {med['cpu']:7.2f}  {loads}"
+              + ("" if all(r["ok"] for r in rs) else "  (some runs FAILED)"))
 
 
 def bench(args) -> None:
@@ -238,15 +311,19 @@ def main(argv=None) -> int:
     ap.add_argument("--runs", type=int, default=3, help="runs per deployment (median reported)")
     ap.add_argument("--duration", type=float, help="shorten the run to this many s of sim time")
     ap.add_argument("--only", choices=[m[1] for m in DEPLOYMENTS], help="only one deployment")
-    ap.add_argument("--profile", action="store_true", help="where the time goes (node step times, recorder, bus)")
+    ap.add_argument("--profile", action="store_true",
+                    help="in this process: where the time goes (node step times, recorder, bus)")
+    ap.add_argument("--set", action="append", metavar="KEY=VALUE", help="a scenario override for every run")
     ap.add_argument("--exchange", action="store_true", help="convergence study of the UAV <-> payload exchange period")
     ap.add_argument("--exchange-duration", type=float, default=60.0, help="sim time of each study run, s")
     ap.add_argument("--periods", default="1,2,4,5", help="exchange periods of the study, ms (the first is the reference)")
     args = ap.parse_args(argv)
     if args.exchange:
         exchange(args)
-    else:
+    elif args.profile:
         bench(args)
+    else:
+        bench_processes(args)
     return 0
 
 

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 import tempfile
 from pathlib import Path
@@ -83,8 +84,10 @@ def cmd_run(args) -> int:
     except LiveError as e:  # e.g. --foxglove on a port in use: nothing was run
         print(f"barlift: {e}", file=sys.stderr)
         return EXIT_REFUSED
+    loop = (f"; from t = 0 to the end {res.loop_time:.2f} s, {res.sim_time / res.loop_time:.2f}x"
+            if res.loop_time > 0 else "")
     print(f"\nrun {res.run_id}: {res.outcome}: sim {res.sim_time:.2f} s in "
-          f"{res.wall_time:.2f} s wall ({res.rtf:.2f}x real time)", file=sys.stderr)
+          f"{res.wall_time:.2f} s wall ({res.rtf:.2f}x real time{loop})", file=sys.stderr)
     if res.outcome_reason:
         print(f"{'error' if res.outcome == 'failed' else 'reason'}: {res.outcome_reason}", file=sys.stderr)
     if args.record:
@@ -95,6 +98,8 @@ def cmd_run(args) -> int:
         print(report.format_table({"recording": Path(record).name, **res.metrics}))
     if tmp:
         tmp.cleanup()
+    global _RAN
+    _RAN = True
     return EXIT_CODES[res.outcome]
 
 
@@ -310,5 +315,24 @@ def main(argv: list[str] | None = None) -> int:
         return 130
 
 
+def console_main() -> int:
+    """The ``barlift`` command: :func:`main`; after ``barlift run`` the process then ends at once
+    (``os._exit``, once its output is flushed) instead of tearing the interpreter down: with a
+    run's modules and compiled kernels loaded that takes ~0.5 s of CPU, and nothing is left that
+    needs it — the recording is finished and every process of the run has been waited for."""
+    global _RAN
+    _RAN = False
+    rc = main()
+    if _RAN:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(rc)
+    return rc
+
+
+#: set by :func:`cmd_run` once a run has ended and been reported (see :func:`console_main`)
+_RAN = False
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(console_main())

@@ -70,6 +70,9 @@ class RunResult:
     outcome_reason: str = ""
     settled_time: float | None = None
     metrics: dict = field(default_factory=dict)
+    #: wall time (s) from t = 0 (the start) to the end of the last step: the loop alone, without
+    #: the start-up before it and the closing part after it (0 if the run did not start)
+    loop_time: float = 0.0
 
     @property
     def rtf(self) -> float:
@@ -430,12 +433,15 @@ class Launcher:
         prog = Progress(self.sc.run.duration, self.quiet)
         dog = self._watchdog()
         failure: list[BaseException] = []
+        loop_end: list[float] = []
 
         def run_engine():
             try:
                 engine.run()
             except BaseException as e:  # noqa: BLE001 - handed to the supervising thread
                 failure.append(e)
+            finally:
+                loop_end.append(time.monotonic())
 
         th = threading.Thread(target=run_engine, name="barlift-engine", daemon=True)
         th.start()
@@ -463,7 +469,8 @@ class Launcher:
             engine.close()
             prog.show(engine.progress(), self._stage(), force=True)
             prog.close()
-        return RunResult(True, sim_time=self.plan.end * self.plan.tick)
+        return RunResult(True, sim_time=self.plan.end * self.plan.tick,
+                         loop_time=loop_end[0] - engine.started_at if loop_end and engine.started_at else 0.0)
 
     def _record_loss(self, nodes: list[str], reason: str, t: float) -> None:
         """A ``node_lost`` event per node (detail: the reason), recorded at sim time ``t``."""
@@ -546,7 +553,10 @@ class _MultiProcessRun:
         failed = self.supervise()
         if failed is not None:
             return failed
-        return self.finish()
+        loop_time = time.monotonic() - self.t_go
+        res = self.finish()
+        res.loop_time = loop_time
+        return res
 
     # -- bus side of the launcher ---------------------------------------------------------
     def open_bus(self) -> None:

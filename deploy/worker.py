@@ -360,4 +360,10 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    # a worker or zygote ends without tearing the interpreter down (~0.5 s of CPU with the
+    # nodes' modules and compiled kernels loaded, on the run's closing path): its output flushed,
+    # its Zenoh session closed and its workers reaped, nothing else needs it
+    _rc = main()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(_rc if isinstance(_rc, int) else 1)

@@ -46,7 +46,6 @@ import msgspec
 import numpy as np
 from msgspec import Meta
 from numba import njit
-from scipy.optimize import fsolve
 
 from barlift.sims import frames
 from barlift.sims.vehicle_state import STATE_VECTOR, STATE_VECTOR_SIZE
@@ -606,6 +605,8 @@ def trim(
     ``velocity_ned`` (ground, m/s), ``residual`` (max |ẋ|), the conditions (``rho, g, f_ext_ned,
     wind_ned, attach_offset``) for :func:`linearize`, and the internals of :func:`derivative`.
     Raises RuntimeError if the solve does not converge."""
+    from scipy.optimize import fsolve  # here: scipy.optimize takes ~0.3 s to import, and only a trim needs it
+
     P = pack_params(params, rho, g, attach_offset)
     const = params.constant_rotor_speed
     fe = np.zeros(3) if f_ext_ned is None else np.asarray(f_ext_ned, float).reshape(3)
