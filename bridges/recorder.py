@@ -186,7 +186,7 @@ class Recorder:
         #: latest decoded controller/status (for progress display)
         self.last_status = None
         #: what the report reads, as written (the run's metrics at close)
-        self.collector = report.Collector(self.path)
+        self.collector = report.Collector(self.path, chunk=4096)
         self.w.add_metadata("run", {k: str(v) for k, v in json.loads(codec.to_json(meta)).items()})
         self._write("run/meta", 0, codec.encode(meta))
 

@@ -264,13 +264,19 @@ class Collector:
     the run's metrics at its end without reading the file back (the same values: the same
     bytes decoded the same way)."""
 
-    def __init__(self, path: str | Path):
+    def __init__(self, path: str | Path, chunk: int | None = None):
+        """``chunk``: convert a series to arrays every ``chunk`` messages as they come (the
+        recorder's collector: the conversion is then done during the run, not at its end);
+        :meth:`recording` joins the pieces, the same arrays as converting the whole series."""
         self.path = Path(path)
         self.raw: dict[tuple[str, int | None], list] = {}
         self.ns: dict[tuple[str, int | None], list[int]] = {}
         self.topics: set[str] = set()
         self._kinds: dict[str, tuple | None] = {}
         self._decoders: dict[type, msgspec.json.Decoder] = {}
+        self.chunk = chunk
+        #: (kind, idx) -> [(the series' dict of arrays of a chunk, its sorted stamps (ns))]
+        self.parts: dict[tuple[str, int | None], list[tuple[dict, np.ndarray]]] = {}
 
     def wants(self, topic: str) -> bool:
         """Whether the report reads this topic."""
@@ -292,20 +298,76 @@ class Collector:
             raise ReportError(
                 f"{str(self.path)!r}: message on topic {topic!r} at log_time {log_time} ns does not decode: {e}"
             ) from None
-        self.raw.setdefault((kind, idx), []).append(m)
+        msgs = self.raw.setdefault((kind, idx), [])
+        msgs.append(m)
         self.ns.setdefault((kind, idx), []).append(int(log_time))
+        if self.chunk and len(msgs) >= self.chunk and kind in _SERIES:
+            self._convert((kind, idx))
+
+    def _convert(self, key: tuple[str, int | None]) -> None:
+        """The messages of ``key`` so far to a piece of its series (:func:`_fill`)."""
+        msgs, ns = self.raw[key], self.ns[key]
+        if not msgs:
+            return
+        rec = Recording(path=self.path)
+        _fill(rec, {key: msgs}, {key: ns})
+        stamps = np.asarray(ns, dtype=np.int64)
+        self.parts.setdefault(key, []).append((_series_of(rec, *key), stamps[np.argsort(stamps, kind="stable")]))
+        self.raw[key], self.ns[key] = [], []
 
     def complete(self) -> bool:
         """Whether every topic of :data:`REQUIRED_TOPICS` has a message (a mission run)."""
-        return all(self.raw.get(_kind_of(t)) for t in REQUIRED_TOPICS)
+        return all(self.raw.get(_kind_of(t)) or self.parts.get(_kind_of(t)) for t in REQUIRED_TOPICS)
 
     def recording(self, truncated: bool = False) -> Recording:
         """The :class:`Recording`; raises :class:`ReportError` naming missing or empty topics."""
-        nonempty = {_topic_of(kind, idx) for (kind, idx), msgs in self.raw.items() if msgs}
+        nonempty = {_topic_of(kind, idx) for (kind, idx), msgs in self.raw.items() if msgs or self.parts.get((kind, idx))}
         _require(self.path, self.topics, nonempty, check_empty=True)
         rec = Recording(path=self.path, topics=set(self.topics), truncated=truncated)
-        _fill(rec, self.raw, self.ns)
+        whole = {k: v for k, v in self.raw.items() if k not in self.parts}
+        _fill(rec, whole, self.ns)
+        for key in list(self.parts):
+            self._convert(key)
+            _set_series(rec, *key, _join(self.parts[key]))
         return rec
+
+
+#: the kinds whose messages :func:`_fill` turns into a dict of arrays, one row per message
+_SERIES = ("uav", "cmd", "ugv", "payload", "status", "obstacles", "wind")
+
+
+def _series_of(rec: Recording, kind: str, idx: int | None) -> dict:
+    d = getattr(rec, kind)
+    return d[idx] if kind in ("uav", "cmd", "ugv") else d
+
+
+def _set_series(rec: Recording, kind: str, idx: int | None, series: dict) -> None:
+    if kind in ("uav", "cmd", "ugv"):
+        getattr(rec, kind)[idx] = series
+    else:
+        setattr(rec, kind, series)
+
+
+def _join(parts: list[tuple[dict, np.ndarray]]) -> dict:
+    """One series from its pieces (:meth:`Collector._convert`): every array concatenated (the
+    obstacles' positions padded with NaN to the widest piece, as :func:`_fill` pads), then the
+    rows put in the order of a stable sort of all the stamps — what :func:`_fill` gives for the
+    whole list of messages."""
+    if len(parts) == 1:
+        return parts[0][0]
+    out = {}
+    for k in parts[0][0]:
+        arrs = [p[k] for p, _ in parts]
+        if k == "pos" and arrs[0].ndim == 3:  # obstacles (N, M, 3)
+            m = max(a.shape[1] for a in arrs)
+            arrs = [a if a.shape[1] == m else np.concatenate([a, np.full((a.shape[0], m - a.shape[1], 3), np.nan)], axis=1)
+                    for a in arrs]
+        out[k] = np.concatenate(arrs)
+    stamps = np.concatenate([s for _, s in parts])
+    order = np.argsort(stamps, kind="stable")
+    if np.any(np.diff(order) != 1):
+        out = {k: v[order] for k, v in out.items()}
+    return out
 
 
 def _kind_of(topic: str) -> tuple[str, int | None]:

@@ -364,3 +364,39 @@ def test_short_run_reports_not_reached(tmp_path):
     assert m["weight_share_40_45"] is None
     assert "not reached" in report.format_table(m)
     assert m["avoidance_windows"] == [pytest.approx([7.0 + DT, 12.0 - DT])]
+
+
+def _collect(path, chunk):
+    """A Collector fed from the file in file order, as the recorder feeds its own."""
+    from mcap.reader import make_reader
+
+    col = report.Collector(path, chunk=chunk)
+    with open(path, "rb") as f:
+        topics = {c.topic for c in make_reader(f).get_summary().channels.values()}
+        col.topics |= topics
+        f.seek(0)
+        for _schema, channel, message in make_reader(f).iter_messages(topics=sorted(t for t in topics if col.wants(t))):
+            col.take(channel.topic, message.log_time, message.data)
+    return col.recording()
+
+
+def _same(x, y, where=""):
+    if isinstance(x, dict):
+        assert set(x) == set(y), where
+        for k in x:
+            _same(x[k], y[k], f"{where}.{k}")
+    elif isinstance(x, np.ndarray):
+        assert x.dtype == y.dtype and x.shape == y.shape, where
+        assert np.array_equal(x, y, equal_nan=x.dtype.kind == "f"), where
+    else:
+        assert x == y, where
+
+
+@pytest.mark.parametrize("chunk", [1, 7, 1000])
+def test_collector_in_chunks_gives_the_whole_series(synth, chunk):
+    """The recorder's collector converts each series every ``chunk`` messages during the run;
+    joined, the pieces are the arrays (values, dtypes, shapes) and metrics of the whole series."""
+    whole, pieces = _collect(synth, None), _collect(synth, chunk)
+    for attr in ("uav", "cmd", "ugv", "payload", "status", "obstacles", "wind", "events", "meta", "outcome", "topics"):
+        _same(getattr(whole, attr), getattr(pieces, attr), attr)
+    assert report.outcome_metrics(report.metrics_of(pieces)) == report.outcome_metrics(report.metrics_of(whole))
