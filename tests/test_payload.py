@@ -469,3 +469,32 @@ def test_implicit_inner_step_limit():
     make("implicit", inner_dt=1e-3)
     with pytest.raises(ValueError, match="payload.inner_dt.*implicit"):
         make("implicit", inner_dt=1.7e-3)
+
+
+def test_settle_once_per_process_gives_the_relaxed_state():
+    """The static hang is relaxed once per process (``sims.payload._SETTLED``): a second model
+    reset from the same state takes the stored result, which is the relaxation's own — the same
+    positions and the same steps afterwards, bit for bit — while another inner step or another
+    swing start relaxes again."""
+    from barlift.sims import payload as pl
+
+    att = np.array([[12.0, -2.0, 17.8], [12.0, 2.0, 17.8]])
+    pl._SETTLED.clear()
+    a = Payload(PayloadParams(), rho=RHO, g=G)
+    a.reset(att, shape="static", alpha=0.05, velocity=[0.3, 0.0, 0.0])
+    assert len(pl._SETTLED) == 1
+    b = Payload(PayloadParams(), rho=RHO, g=G)
+    b.reset(att, shape="static", alpha=0.05, velocity=[0.3, 0.0, 0.0])
+    assert len(pl._SETTLED) == 1  # taken, not relaxed again
+    for x, y in ((a.pos, b.pos), (a.vel, b.vel), (a.attach, b.attach), (a.attach_vel, b.attach_vel)):
+        assert np.array_equal(x, y)
+    attv = np.array([[0.3, 0.0, 0.0], [0.3, 0.0, 0.0]])
+    for _ in range(20):
+        oa, ob = a.step(0.005, a.attach, attv), b.step(0.005, b.attach, attv)
+        assert np.array_equal(oa.attach_force, ob.attach_force) and np.array_equal(a.pos, b.pos)
+    pl._SETTLED.clear()
+    c = Payload(PayloadParams(), rho=RHO, g=G)
+    c.reset(att, shape="static")
+    c2 = Payload(PayloadParams(inner_dt=5e-5), rho=RHO, g=G)
+    c2.reset(att, shape="static")
+    assert len(pl._SETTLED) == 2  # another inner step: another relaxation
