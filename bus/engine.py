@@ -716,6 +716,8 @@ class ProcessEngine:
         monotonic = time.monotonic
         # a transport that polls (Zenoh inboxes) is read by this thread when no node can step
         polls = getattr(self.transport, "polls", False)
+        # a transport that batches its wake-ups (shared-memory mailboxes) sends them after each step
+        end_step = getattr(self.transport, "end_step", None)
         rt_factor = self.rt_factor
         stepped = None  # the runner that stepped last: pruned under the lock of the next pass
         while True:
@@ -749,6 +751,8 @@ class ProcessEngine:
                     if delay > 0:
                         time.sleep(delay)
                 best.step(inputs)
+                if end_step is not None:
+                    end_step()
                 stepped = best
             now = monotonic()
             if now >= next_status:

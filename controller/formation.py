@@ -23,7 +23,8 @@ What it computes each step (NOTES §3, §5):
   path following on the closest point s(t) before and after the switch, and the stage
   supervisor (:mod:`barlift.controller.supervisor`).
 
-Choices beyond NOTES (each a switch; defaults in brackets):
+Choices beyond NOTES (each a switch; defaults in brackets; ``controller.law = "paper"`` turns the
+extra terms of the law off at once, README "Terms beyond the paper's law"):
 
 - ``controller.d_band`` ["constraint"]: while d is outside [d_min, d_max] its row also joins
   priority 1, so the bar x-y task cannot leak through N1·N2 into d while V > 0 ("task" = (19)
@@ -35,14 +36,14 @@ Choices beyond NOTES (each a switch; defaults in brackets):
   robots would end up under the wrong ends; with keep_order the landing bar-yaw error is
   wrap_2π(θ* + π − bar yaw) and the robots' relative orientation tracks the bar yaw (θ* + π
   before the switch and once settled) modulo 2π.
-- ``controller.a_l_gain`` [1 = paper]: scale of the swing feedforward A_ℓ. With perfectly
+- ``controller.a_l_gain`` [0; 1 = paper]: scale of the swing feedforward A_ℓ. With perfectly
   tracking (kinematic) UAVs and a measured α̇ it forms a loop of gain a_l_gain through the
   pendulum; 1 and 0.5 diverge within seconds against the lumped-mass payload, 0 does not.
 - ``landing.swing_damping``, ``swing_lead``, ``swing_washout`` [0, 0, 0 = paper]: anti-sway
   term c·h·(sin α + τ_s cos α·α̇)·e⊥, washed out with τ_w, in the x-y rows of the landing law
   (landing and touchdown): the measured-bar x-y loop undamps the bar's lateral pendulum when the
   UAVs lag their commands.
-- ``controller.sway_damping``, ``sway_lead``, ``sway_washout`` [0, 0, 0 = paper]: anti-sway of
+- ``controller.sway_damping``, ``sway_lead``, ``sway_washout`` [[1, 1, 1, 0.5, 1], 0, 4 s; 0 = paper]: anti-sway of
   every bar row in navigation, landing and touchdown (until a bar end touches its platform):
   c_j·washout(s_j + τ_s ṡ_j) with s the measured bar's offset from its static hang under the
   suspension (:func:`barlift.controller.tasks.sway_offset`: lateral, longitudinal, vertical,
@@ -51,6 +52,10 @@ Choices beyond NOTES (each a switch; defaults in brackets):
   cables (lateral and longitudinal swing, torsion, bounce, pitching); the term gives ≈ (c − k)/2
   back. With kinematic UAVs and the real payload the paper's law alone lets these swings grow
   until the cables go slack (issue 6).
+- ``controller.d_margin`` [0.25 m; 0 = paper]: the d task acts outside [d_min + margin,
+  d_max − margin], so that vehicles lagging their commands keep the real d inside the band.
+- ``controller.rendezvous``, ``controller.floor``, ``controller.trajectory.end``: the rendezvous
+  stage and the references' terrain clearance (:mod:`barlift.controller.rendezvous`).
 - ``controller.projector`` ["paper"], ``controller.jacobian`` ["exact"],
   ``controller.gamma1_dot_ff`` ["zero"], ``zm_dot_ff`` / ``gamma2_dot_ff`` ["filtered", τ =
   ``ff_tau``].
@@ -72,12 +77,22 @@ from numba import njit
 
 from barlift.controller import nullspace as ns
 from barlift.controller import tasks as tk
+from barlift.controller.disturbance import DRateObserver
+from barlift.controller.rendezvous import (
+    FloorParams,
+    RendezvousParams,
+    RendezvousReference,
+    floor_clip,
+    floor_height,
+    trajectory_end,
+)
 from barlift.controller.scripted import ScriptedParams
 from barlift.controller.supervisor import (
     FAILSAFE,
     IDLE,
     LANDING,
     NAVIGATION,
+    RENDEZVOUS,
     SETTLED,
     TOUCHDOWN,
     Supervisor,
@@ -109,8 +124,9 @@ class ControllerParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True)
     varsigma: Annotated[float, Meta(gt=0.0, lt=1.0, description="ς: V_i < ς counts as 0")] = 0.001
     # task 2: distance band (13), weight distribution, bar altitude
     #: the band the d task acts on is [d_min + d_margin, d_max − d_margin]: with vehicles that
-    #: lag their commands (helicopters), a margin keeps the real d inside [d_min, d_max]
-    d_margin: Annotated[float, Meta(ge=0.0, description="inner margin of the d band the controller enforces, m")] = 0.0
+    #: lag their commands (helicopters, ≈ 0.8 s), a margin keeps the real d inside [d_min, d_max]
+    #: (0 = the paper's band)
+    d_margin: Annotated[float, Meta(ge=0.0, description="inner margin of the d band the controller enforces, m (0 = paper)")] = 0.25
     d_min: Annotated[float, Meta(gt=0.0, description="lower end of the UAV distance band, m")] = 3.0
     d_max: Annotated[float, Meta(gt=0.0, description="upper end of the UAV distance band, m")] = 5.0
     k_d: Annotated[list[Gain], Meta(min_length=2, max_length=2, description="(k_d,1 m/s, k_d,2 1/m)")] = (
@@ -162,7 +178,7 @@ class ControllerParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True)
     #: growth of the measured-bar loop stays, at a frequency raised by 1/√(1 − a)) and an
     #: ill-posed loop for a = 1, which diverges within seconds with the sampled controller.
     #: Use 0 and the anti-sway term (``sway_damping``) instead.
-    a_l_gain: Annotated[float, Meta(ge=0.0, le=1.0, description="scale of the swing feedforward A_ℓ; 1 = paper")] = 1.0
+    a_l_gain: Annotated[float, Meta(ge=0.0, le=1.0, description="scale of the swing feedforward A_ℓ; 1 = paper")] = 0.0
     ff_tau: Annotated[float, Meta(gt=0.0, description="low-pass time constant of the finite-difference feedforwards, s")] = 0.3
     #: anti-sway ("suspension damping"; 0 = the paper's law) in navigation, landing and touchdown
     #: until a bar end touches its platform (then the bar no longer hangs free; the term stays off).
@@ -188,13 +204,34 @@ class ControllerParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True)
     sway_damping: Annotated[
         list[Annotated[float, Meta(ge=0.0)]],
         Meta(min_length=5, max_length=5, description="[c_lateral, c_longitudinal, c_vertical, c_yaw, c_pitch] 1/s (0 = paper)"),
-    ] = msgspec.field(default_factory=lambda: [0.0, 0.0, 0.0, 0.0, 0.0])
+    ] = msgspec.field(default_factory=lambda: [1.0, 1.0, 1.0, 0.5, 1.0])
     sway_lead: Annotated[float, Meta(ge=0.0, description="τ_s: lead of the horizontal anti-sway terms on the offset rate, s")] = 0.0
-    sway_washout: Annotated[float, Meta(ge=0.0, description="τ_w: washout (high-pass) time constant of the anti-sway term, s (0 = none)")] = 0.0
+    sway_washout: Annotated[float, Meta(ge=0.0, description="τ_w: washout (high-pass) time constant of the anti-sway term, s (0 = none)")] = 4.0
+    #: disturbance feed-forward of the d task in navigation and rendezvous
+    #: (:mod:`barlift.controller.disturbance`): δ̂ = Q(ḋ_m − G_n J_d v_c), the part of the
+    #: measured d rate (UAV velocities) the commands do not explain, with G_n = 1/(1 + τ_v s)
+    #: the vehicles' nominal velocity lag and Q = 1/(1 + τ s); −δ̂ is added to the d row, so
+    #: that steady wind and slow turbulence no longer walk d to its band's edge. 0 = off (paper)
+    d_observer_tau: Annotated[float, Meta(ge=0.0, description="τ: filter of the d-rate disturbance estimate, s (0 = off, paper)")] = 2.0
+    d_observer_lag: Annotated[float, Meta(ge=0.0, description="τ_v: the vehicles' nominal velocity lag in the d-rate observer, s")] = 0.8
+    #: weak pull of d to the band's centre d_ref = (d_min + d_max)/2 in navigation and rendezvous,
+    #: k_c (d_ref − d) added to the d row: the band law is flat inside the band, so what the
+    #: observer does not cancel (the vehicles' transients, which its nominal lag models only
+    #: approximately) would still walk d to an edge; 1/k_c = 20 s is slow beside the band law's
+    #: slope (0.375/s) and the other tasks. 0 = off (paper)
+    d_centering: Annotated[float, Meta(ge=0.0, description="k_c: pull of d to the band's centre, 1/s (0 = off, paper)")] = 0.05
+    #: "family" (default): the typed defaults above, one set that serves every campaign family
+    #: (README "Terms beyond the paper's law"); "paper": the paper's literal law (19)/(20) —
+    #: every term beyond it off, whatever the fields say (:meth:`literal`)
+    law: Annotated[Literal["family", "paper"], Meta(description="'family' (defaults with the extra terms) or 'paper' (the literal law)")] = "family"
     # failsafe
     stale_timeout: Annotated[float, Meta(gt=0.0, description="realtime: input older than this (s) -> failsafe")] = 0.25
     startup_grace: Annotated[float, Meta(ge=0.0, description="no stale-input failsafe before this sim time, s")] = 1.0
     trajectory: BarTrajectoryParams = msgspec.field(default_factory=BarTrajectoryParams)
+    #: after the trajectory's end: fly to the robots (barlift.controller.rendezvous)
+    rendezvous: RendezvousParams = msgspec.field(default_factory=RendezvousParams)
+    #: terrain clearance of the navigation and rendezvous references (barlift.controller.rendezvous)
+    floor: FloorParams = msgspec.field(default_factory=FloorParams)
     scripted: ScriptedParams = msgspec.field(default_factory=ScriptedParams)
 
     def __post_init__(self):
@@ -208,6 +245,14 @@ class ControllerParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True)
         for t0, r in self.rho_schedule:
             if not 0.0 < r < 1.0:
                 raise ValueError(f"controller.rho_schedule: ρ must be in (0, 1), got {r} at t={t0}")
+
+    def literal(self) -> ControllerParams:
+        """These parameters with every term beyond the paper's law (19) off (``law = "paper"``):
+        d_margin 0, d_band "task", A_ℓ gain 1, no anti-sway (sway_damping, lead, washout 0), no
+        wind/load feed-forward. The gains, the trajectory, the rendezvous and the floor stay."""
+        return msgspec.structs.replace(
+            self, d_margin=0.0, d_band="task", a_l_gain=1.0, sway_damping=[0.0] * 5, sway_lead=0.0, sway_washout=0.0,
+            d_observer_tau=0.0, d_centering=0.0)
 
     def rho(self, t: float) -> float:
         """UAV 1's weight share ρ at time t (s)."""
@@ -258,6 +303,15 @@ class LandingParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     swing_damping: Annotated[float, Meta(ge=0.0, description="c: suspension velocity per metre of lateral bar swing h sin α in landing and touchdown, 1/s (0 = paper)")] = 0.0
     swing_lead: Annotated[float, Meta(ge=0.0, description="τ_s: lead of the swing-damping term on the swing rate (≈ the UAVs' velocity lag), s")] = 0.0
     swing_washout: Annotated[float, Meta(ge=0.0, description="τ_w: washout (high-pass) time constant of the swing-damping term, s (0 = none)")] = 0.0
+
+
+def _law(p: ControllerParams, L: LandingParams) -> tuple[ControllerParams, LandingParams]:
+    """The parameters in effect: as given (``controller.law = "family"``) or, for "paper", with
+    every term beyond the paper's law off (:meth:`ControllerParams.literal`; landing: no swing
+    damping)."""
+    if p.law != "paper":
+        return p, L
+    return p.literal(), msgspec.structs.replace(L, swing_damping=0.0, swing_lead=0.0, swing_washout=0.0)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -427,7 +481,7 @@ def _sway_gain(q, e, lB, lC, attach_offset, lam, d, gamma2, J_d, J_gamma1, J_gam
 
 @njit(cache=True)
 def _nav_core(D, sp, vhat, psi_prev, half, q, xl, bar_yaw, d, Jm, X, J_V, V, A_V, g1_t, g1_dot_star, sway, has_sway,
-              K, band, solve):
+              K, band, solve, d_ff):
     """The navigation stage (paper Section 4.1, NOTES §5) in one call: the references of
     :func:`_uav_refs` (D, sp, vhat, psi_prev, half as there), the task errors d̃ (13), z̃_ℓ, x̃_ℓ,
     ỹ_ℓ (measured bar centre xl), γ̃2 (measured bar yaw, modulo π), ψ̃_i (modulo 2π) and γ̃1
@@ -439,7 +493,8 @@ def _nav_core(D, sp, vhat, psi_prev, half, q, xl, bar_yaw, d, Jm, X, J_V, V, A_V
               γ̇2* + k_γ2,1 tanh(k_γ2,2 γ̃2)]                                       (17)
         b4 = [ψ̇_i* + k_ψi,1 tanh(k_ψi,2 ψ̃_i)]_i                                     (18)
 
-    with the anti-sway term sway (5,) [x, y, z, γ2, γ1] added to the bar rows when has_sway
+    with the d-rate disturbance feed-forward d_ff (m/s, :mod:`barlift.controller.disturbance`) added
+    to the d row, the anti-sway term sway (5,) [x, y, z, γ2, γ1] added to the bar rows when has_sway
     (not to the γ1 row: that one distributes the weight), the d row also in priority 1 when
     band (``d_band = "constraint"``) and d̃ ≠ 0, the stacked Jacobian (:func:`_stack_tasks`) and,
     when solve, the law (19) with the paper's projectors (nullspace ``_paper``). Jm (12, 8) and
@@ -459,7 +514,7 @@ def _nav_core(D, sp, vhat, psi_prev, half, q, xl, bar_yaw, d, Jm, X, J_V, V, A_V
     b = np.empty(m1 + 8)
     b[0] = ns.nb_rhs_avoidance(V, A_V, K[0])[0]
     r = m1
-    b[r] = K[1] * math.tanh(K[2] * d_t)
+    b[r] = K[1] * math.tanh(K[2] * d_t) + d_ff
     if m1 == 2:  # the d row joins priority 1
         b[1] = b[r]
     b[r + 1] = g1_dot_star + g1_t
@@ -588,10 +643,14 @@ class FormationController:
         geometry: tk.Geometry | None = None,
         bar_weight: float = 4.75 * 9.7917,
     ):
-        self.p = params or ControllerParams()
-        self.L = landing or LandingParams()
+        self.p, self.L = _law(params or ControllerParams(), landing or LandingParams())
         self.geom = geometry or tk.Geometry(lam=self.p.lam)
         self.traj = BarTrajectory(self.p.trajectory)
+        self.rdv = RendezvousReference(self.p.rendezvous)
+        self._t_end = trajectory_end(self.p.trajectory)
+        self._clipped = False  # a reference was clipped at the floor (the event is raised once)
+        self.d_obs = DRateObserver(self.p.d_observer_lag, self.p.d_observer_tau or 1.0)
+        self._v_prev: np.ndarray | None = None  # the last navigation command (for the d-rate observer)
         self.path = PlanarPath(path or PlanarPathParams())
         self.sup = Supervisor(self.L, bar_weight)
         self.forces_lp = LowPass(self.p.force_tau)
@@ -627,6 +686,10 @@ class FormationController:
         self._field_a = tk._field_scales(self.field.a)
         self._expo_far = tk.potential_cutoff(self.field)
         # gains of the navigation law (_nav_core)
+        g = self.geom  # the UAV g.c. hangs h + attachment offset above the bar (nominal d)
+        hang = math.sqrt(max(g.cable_length**2 - 0.25 * (self.d_ref - g.bar_length) ** 2, 0.0)) + g.attach_offset
+        self._z_floor = floor_height(p.floor, hang)
+        self.rdv.p = p.rendezvous
         self._K = np.array([p.k_v, *p.k_d, *p.k_lz, *p.k_lx, *p.k_ly, *p.k_gamma2, *p.k_psi1, *p.k_psi2,
                             *self._d_band], dtype=np.float64)
         self._k_dm, self._k_gm = tuple(map(float, L.k_dm)), tuple(map(float, L.k_gammam))
@@ -636,13 +699,15 @@ class FormationController:
         keeping the state (stage, filters, references). The model geometry (``lam``, lengths),
         the trajectory and the potential exponent ``n`` are those of the start and must not
         change (the node only lets through fields that keep them)."""
-        self.p, self.L = params, landing
+        self.p, self.L = _law(params, landing)
+        landing = self.L
         self.sup.landing = landing
         self.forces_lp.tau = params.force_tau
         for r in (self.zm_rate, self.bar_yaw_rate, self.g1_rate):
             r.lp.tau = params.ff_tau
         self.swing_lp.tau = landing.swing_washout or 1.0
         self.sway_lp.tau = params.sway_washout or 1.0
+        self.d_obs.lag, self.d_obs.tau = self.p.d_observer_lag, self.p.d_observer_tau or 1.0
         self._derive()
 
     def command_landing(self, t: float) -> list[tuple[str, str]]:
@@ -781,6 +846,14 @@ class FormationController:
             sx.contact_force = meas.contact_force
         prev_stage = self.sup.stage
         events += self.sup.update(sx)
+        D = None
+        if self.sup.stage == NAVIGATION:
+            D = self.traj.evaluate(t)
+            why = self._trajectory_ended(t, D)
+            if why:
+                events += self.sup.enter_rendezvous(t, why)
+                self._clip(D, NAVIGATION, t, events)  # a descending reference ends at the floor
+                self.rdv.start(D)
         stage = self.sup.stage
         bar_yaw_dot = self.bar_yaw_rate.update(bar_yaw, fdt)
         if stage != prev_stage:
@@ -790,13 +863,15 @@ class FormationController:
             if stage == TOUCHDOWN:
                 self._z_td0 = None
         diag = dict(formation=f, bar=bar, potential=pot)
-        sway = self._sway(sway_gain, fdt) if stage in (NAVIGATION, LANDING, TOUCHDOWN) and sway_gain is not None else None
+        sway = (self._sway(sway_gain, fdt) if stage in (NAVIGATION, RENDEZVOUS, LANDING, TOUCHDOWN)
+                and sway_gain is not None else None)
         if sway is not None:
             diag["sway"] = sway
         vm = None
         rerr: dict = {}
-        if stage == NAVIGATION:
-            v, status, d2 = self._navigation(t, q, f, model, pot, xl, bar_yaw, f_fil, rho, fdt, sway)
+        if stage in (NAVIGATION, RENDEZVOUS):
+            D = self._reference(stage, D, rp, fdt, t, events)
+            v, status, d2 = self._navigation(t, q, f, model, pot, xl, bar_yaw, f_fil, rho, fdt, sway, D, meas.q_dot)
             diag.update(d2)
             if robots:
                 vm, rerr = self._robot_cmd(rp, self._path_gamma(rp), rp["theta_dot"])
@@ -839,21 +914,72 @@ class FormationController:
         x0, x1, x2, x3, x4, ep0, ep1, _, ea0, ea1, _ = xs
         return np.array([x0 * ep0 + x1 * ea0, x0 * ep1 + x1 * ea1, x2, x3, x4])
 
-    def _navigation(self, t, q, f, model, pot, xl, bar_yaw, f_fil, rho, dt, sway=None):
-        """Navigation law (19) (:func:`_nav_core`) at t (s) with the measured bar centre xl and yaw;
-        model = (J, X) of :func:`_model` (f and the bar model are views of them)."""
+    def _trajectory_ended(self, t: float, D: np.ndarray) -> str:
+        """Why the navigation trajectory has ended at t (s) with its reference D (4, 3) — its
+        end, the mission time, or a descending reference at the floor — or "" (go on)."""
+        r = self.p.rendezvous
+        if not r.enabled:
+            return ""
+        if t >= self._t_end:
+            return f"trajectory end {self._t_end:.3f} s"
+        if r.mission_time is not None and t >= r.mission_time:
+            return f"mission time {r.mission_time:.3f} s"
+        if D[0, 2] < self._z_floor and D[1, 2] < 0.0:
+            return f"the descending reference reached the floor z = {self._z_floor:.3f} m"
+        return ""
+
+    def _reference(self, stage: str, D, rp, dt: float, t: float, events: list) -> np.ndarray:
+        """Bar reference D (4, 3) of the navigation law: the trajectory's (navigation, D given) or
+        the rendezvous reference (goal: the robots' midpoint at h_r + H, their velocity fed
+        forward), clipped at the floor (the first clip raises a ``reference_clipped`` event)."""
+        if stage == RENDEZVOUS:
+            goal, goal_dot = (rp["xi_m"], rp["xi_m_dot"]) if rp is not None else (None, None)
+            D = self.rdv.update(dt, goal, goal_dot, self.L.h_r + self.p.rendezvous.height)
+        elif D is None:
+            D = self.traj.evaluate(t)
+        self._clip(D, stage, t, events)
+        return D
+
+    def _clip(self, D: np.ndarray, stage: str, t: float, events: list) -> None:
+        """Clip the bar reference D (4, 3) at the floor in place; the first clip of the run
+        appends a ``reference_clipped`` event to ``events``."""
+        z = float(D[0, 2])
+        if floor_clip(D, self._z_floor) and not self._clipped:
+            self._clipped = True
+            events.append(("reference_clipped", f"{stage} bar reference z = {z:.3f} m clipped at the floor "
+                           f"{self._z_floor:.3f} m at t={t:.3f} s (controller.floor; reported once)"))
+
+    def _d_feedforward(self, f, q_dot, dt: float) -> float:
+        """k_c (d_ref − d) − δ̂ (m/s) added to the d row: the pull to the band's centre
+        (``controller.d_centering``) and the disturbance feed-forward (``controller.d_observer_tau``,
+        :mod:`barlift.controller.disturbance`) from the measured UAV velocities q_dot (8,) and
+        the last navigation command (0 when off or without measured velocities)."""
+        ff = self.p.d_centering * (self.d_ref - f.d)
+        if self.p.d_observer_tau <= 0.0 or q_dot is None:
+            return ff
+        J_d = f.J_d
+        cmd = float(J_d @ self._v_prev) if self._v_prev is not None else float(J_d @ q_dot)
+        return ff - self.d_obs.update(dt, float(J_d @ np.asarray(q_dot, float)), cmd)
+
+    def _navigation(self, t, q, f, model, pot, xl, bar_yaw, f_fil, rho, dt, sway=None, D=None, q_dot=None):
+        """Navigation law (19) (:func:`_nav_core`) at t (s) with the measured bar centre xl and yaw,
+        tracking the bar reference D (4, 3) (default: the trajectory at t); model = (J, X) of
+        :func:`_model` (f and the bar model are views of them); q_dot (8,) the measured UAV
+        velocities (the d-rate disturbance feed-forward, :meth:`_d_feedforward`)."""
         p = self.p
         if f_fil is not None:
             g1_t = ns.weight_error(float(f_fil[0]), float(f_fil[1]), rho, p.k_gamma1[0], p.k_gamma1[1])
         else:
             g1_t = 0.0
         g1_dot_star = self.g1_rate.update(f.gamma1 + g1_t, dt) if p.gamma1_dot_ff == "filtered" else 0.0
-        D = self.traj.evaluate(t)
+        if D is None:
+            D = self.traj.evaluate(t)
         paper = p.projector == "paper"
+        d_ff = self._d_feedforward(f, q_dot, dt)
         J, b, contrib, vk, out = _nav_core(
             D, math.hypot(D[1, 0], D[1, 1]), self._vhat, self._psi_prev, 0.5 * self.d_ref, q, xl, bar_yaw, f.d,
             *model, pot.J_V, pot.V, pot.A_V, g1_t, g1_dot_star, self._zero5 if sway is None else sway,
-            sway is not None, self._K, p.d_band == "constraint", paper)
+            sway is not None, self._K, p.d_band == "constraint", paper, d_ff)
         o = out.tolist()
         r1 = int(o[28])
         r2, r3 = r1 + 3, r1 + 6
@@ -868,7 +994,8 @@ class FormationController:
             reference_velocity=D[1].tolist(),
             uav_reference=[o[22:25], o[25:28]],
         )
-        return res.v, status, dict(tasks=tasks, nav=res, psi_ref=o[18:20], gamma2_ref=o[16])
+        self._v_prev = np.array(res.v, float)
+        return res.v, status, dict(tasks=tasks, nav=res, psi_ref=o[18:20], gamma2_ref=o[16], d_feedforward=d_ff)
 
     def _swing_damping(self, f, bar, meas: Measurement, dt: float) -> np.ndarray:
         """Anti-sway term (2,) m/s of the landing x-y rows: c·h·(sin α + τ_s cos α·α̇)·e⊥, with
