@@ -5,7 +5,7 @@
     python bench/paper_rtf.py --exchange [--exchange-duration S] [--periods 1,2,4,5]
 
 1. As a user runs it: ``barlift run paper [--inproc] --quiet --record F`` as a process of its
-   own, the paper scenario (``scenarios/paper.toml``: 200 s, or settled + 5 s) in lockstep,
+   own, the paper scenario (``scenarios/paper.toml``: 200 s, or settled + 10 s) in lockstep,
    multi-process (one OS process per node, the default deployment: 9 workers) and in-process
    (``--inproc``; ``--only mp-grouped``: each vehicle and its adaptation stage in one process,
    ``GROUPED``, 7 workers), recorded to MCAP. Per deployment, after one untimed 10 ms run that
