@@ -32,6 +32,7 @@ import heapq
 import json
 import os
 import struct
+import sys
 import threading
 import time
 from pathlib import Path
@@ -330,7 +331,9 @@ class Recorder:
             return {}
         try:
             return report.outcome_metrics(report.metrics_of(col.recording()))
-        except Exception:  # noqa: BLE001 - the file must still be finished; `barlift report` tells why
+        except Exception as e:  # noqa: BLE001 - the file must still be finished; `barlift report` tells why
+            print(f"barlift recorder: the closing metrics failed ({type(e).__name__}: {e}); the recording is "
+                  f"complete and `barlift report` recomputes them", file=sys.stderr, flush=True)
             return {}
 
 

@@ -475,7 +475,9 @@ def _fill(rec: Recording, raw: dict, ns: dict) -> None:
         elif kind == "payload":
             rec.payload = {"t": t, "center": _arr([m.bar_center for m in msgs], 3),
                            "ends": np.asarray([m.bar_ends for m in msgs], dtype=float),
-                           "contacts": (msgs[-1].ground_contacts, msgs[-1].body_contacts) if msgs else (0, 0)}
+                           # cumulative counters (ground, body) per row: a series like the rest
+                           "contacts": np.array([(m.ground_contacts, m.body_contacts) for m in msgs],
+                                                dtype=np.int64).reshape(-1, 2)}
         elif kind == "status":
             st = {"t": t, "stage": np.array([m.stage for m in msgs]), "V": np.array([m.V for m in msgs]),
                   "d": np.array([m.d for m in msgs]), "rho": np.array([m.rho for m in msgs]),
@@ -634,7 +636,8 @@ def metrics_of(rec: Recording) -> dict:
     m["landing_height"] = _f(h_r)
 
     # bar contacts the payload does not resist (sims/robot_body.py) and slip once settled
-    g_n, b_n = rec.payload.get("contacts", (0, 0))
+    c = rec.payload.get("contacts")
+    g_n, b_n = c.max(axis=0).tolist() if c is not None and len(c) else (0, 0)
     m["bar_ground_contacts"] = int(g_n)
     m["bar_body_contacts"] = int(b_n)
     m["settled_slip_xy"] = _settled_slip(rec, m["settled_time"])
