@@ -73,7 +73,9 @@ ArduPilot mode LAND, PX4 MAV_CMD_NAV_LAND.
 
 Telemetry: SET_MESSAGE_INTERVAL for LOCAL_POSITION_NED, then ATTITUDE_QUATERNION (one request at
 a time: a COMMAND_ACK does not say which message it is for), and ATTITUDE if the autopilot
-refuses ATTITUDE_QUATERNION. ``uav/N/state`` (ENU/FLU, plus ``origin``) is published every step
+refuses ATTITUDE_QUATERNION. ``uav/N/link`` (:class:`~barlift.bus.messages.UavLink`) reports the stage every step, ``ready`` once
+``active``: the formation controller's pre-flight gate starts the mission when every link is
+ready (:mod:`barlift.controller.preflight`). ``uav/N/state`` (ENU/FLU, plus ``origin``) is published every step
 from the latest sample (``telemetry_age`` in the status says how old) — and nothing at all until
 the autopilot has reported a position and an attitude: no invented state (the consumers wait, as
 for a missing producer). No HEARTBEAT for ``link_timeout`` raises ``link_lost`` (the
@@ -87,7 +89,7 @@ first step, in the process that runs the node.
 
 from __future__ import annotations
 
-from barlift.bus.messages import RunEvent, UavAttitudeTarget, UavCmdVel, UavState
+from barlift.bus.messages import RunEvent, UavAttitudeTarget, UavCmdVel, UavLink, UavState
 from barlift.bus.node import Node
 
 from . import mavlink_config as cfgmod
@@ -137,7 +139,8 @@ class MavlinkAutopilotNode(Node):
     Inputs: ``uav/N/cmd_vel`` (UavCmdVel, world ENU m/s, yaw rate rad/s) and, with
     ``command = "attitude"``, ``uav/N/attitude_target`` (UavAttitudeTarget). Output:
     ``uav/N/state`` (UavState, ENU/FLU, from the autopilot's telemetry; none before the
-    autopilot reports a position). Sporadic: ``run/events``.
+    autopilot reports a position) and ``uav/N/link`` (UavLink, every step: the stage, ready
+    once ``active``; the controller's pre-flight gate). Sporadic: ``run/events``.
     """
 
     kind = "mavlink-autopilot"
@@ -156,7 +159,8 @@ class MavlinkAutopilotNode(Node):
         self.inputs = {self.cmd_topic: UavCmdVel}
         if cfg.command == "attitude":
             self.inputs[self.att_topic] = UavAttitudeTarget
-        self.outputs = {self.state_topic: UavState}
+        self.link_topic = f"uav/{i}/link"
+        self.outputs = {self.state_topic: UavState, self.link_topic: UavLink}
         self.sporadic = {"run/events": RunEvent}
         alt = cfg.takeoff_altitude or self.uav_cfg.position[2]
         self.takeoff_altitude = alt if alt > 0.0 else 2.5
@@ -248,7 +252,15 @@ class MavlinkAutopilotNode(Node):
         self.conn = None
 
     def initial(self):
-        return {self.state_topic: None}
+        return {self.state_topic: None, self.link_topic: self._link_msg()}
+
+    def _link_msg(self) -> UavLink:
+        """``uav/N/link``: the handshake stage; ready once ``active`` (the pre-flight gate)."""
+        mode = md.mode_name(self.family, self.custom_mode) if self.custom_mode is not None else "no heartbeat"
+        detail = f"mode {mode}, {'armed' if self.armed else 'disarmed'}"
+        if self.last_text:
+            detail += f", last STATUSTEXT {self.last_text!r}"
+        return self.msg(UavLink, stage=self.stage, ready=self.stage == "active", detail=detail)
 
     def request_land(self) -> None:
         """Land the UAV (ArduPilot LAND mode, PX4 MAV_CMD_NAV_LAND) and stop streaming."""
@@ -273,7 +285,7 @@ class MavlinkAutopilotNode(Node):
             if self.stage != "failed" and not (self.was_active and self.stage in _OK_AT_END):
                 self._fail(f"the run ended with the link in stage {self.stage!r}, short of 'active'"
                            if not self.was_active else f"the run ended with the link {self.stage!r}")
-        return {self.state_topic: self._state_msg()}
+        return {self.state_topic: self._state_msg(), self.link_topic: self._link_msg()}
 
     def _heartbeat(self, t: float) -> None:
         if t - self._sent.get("heartbeat", -1e9) >= 1.0:

@@ -48,6 +48,17 @@ class UavState(Msg):
     model: str = ""
 
 
+class UavLink(Msg):
+    """``uav/{i}/link``: the flight-controller link's handshake state, every step. ``ready``:
+    the autopilot flies UAV i under the link's commands (armed, in GUIDED/OFFBOARD, take-off
+    climb done: link stage ``active``); ``stage``: the link's stage; ``detail``: mode, armed
+    and the autopilot's last STATUSTEXT."""
+
+    stage: str
+    ready: bool
+    detail: str = ""
+
+
 class UavCmdVel(Msg):
     """``uav/{i}/cmd_vel``: velocity command v_c,i of the formation controller (world ENU)."""
 
@@ -154,7 +165,7 @@ class ControllerErrors(msgspec.Struct, kw_only=True, forbid_unknown_fields=True)
     gammam: float | None = None
 
 
-Stage = Literal["navigation", "landing", "touchdown", "settled", "failsafe", "idle", "hold"]
+Stage = Literal["navigation", "landing", "touchdown", "settled", "failsafe", "idle", "hold", "preflight"]
 
 
 class ControllerStatus(Msg):
@@ -200,6 +211,16 @@ class RunEvent(Msg):
     detail: str = ""
     node: str = ""
     at: Annotated[float | None, Meta(description="sim time the event refers to, s (None: t)")] = None
+
+
+class MissionClock(Msg):
+    """``run/mission``: the mission's start (the controller's pre-flight gate, every step of a
+    run whose vehicles are flown through flight-controller links). ``started``: every link
+    reported ready; ``t_start``: the run time (s) the mission started at — mission time is
+    ``t − t_start``, the time of the scenario's schedules (trajectory, wind, obstacles)."""
+
+    started: bool
+    t_start: Annotated[float | None, Meta(description="run time of the mission start, s (None: not yet)")] = None
 
 
 Outcome = Literal["completed", "incomplete", "failsafe", "failed"]
@@ -276,6 +297,7 @@ class ToyProbe(Msg):
 TOPICS: dict[str, type] = {
     "uav/{i}/state": UavState,
     "uav/{i}/cmd_vel": UavCmdVel,
+    "uav/{i}/link": UavLink,
     "uav/{i}/actuators": UavActuators,
     "uav/{i}/attitude_target": UavAttitudeTarget,
     # MAVLink vehicle endpoint (issue 8): the multiplexed command (source = who commands) and
@@ -292,6 +314,7 @@ TOPICS: dict[str, type] = {
     "controller/status": ControllerStatus,
     "controller/command": ControllerCommand,
     "run/events": RunEvent,
+    "run/mission": MissionClock,
     "run/meta": RunMeta,
     "run/outcome": RunOutcome,
     "node/{name}/status": NodeStatus,

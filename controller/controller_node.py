@@ -28,6 +28,16 @@ Outputs every step: ``uav/1/cmd_vel``, ``uav/2/cmd_vel`` (v_c,i: world velocity 
 ``controller/status`` (:class:`barlift.bus.messages.ControllerStatus`). Events on
 ``run/events``: ``stage_switch``, ``touchdown``, ``settled``, ``failsafe``.
 
+Pre-flight gate (:mod:`barlift.controller.preflight`): when UAVs are flown through
+flight-controller links (:func:`barlift.sims.vehicles.mission_gated`; ``controller.preflight =
+"off"`` disables it) the node also reads ``uav/N/link`` of each and publishes ``run/mission``
+(:class:`barlift.bus.messages.MissionClock`) every step; it holds in stage ``preflight`` (zero
+commands, no stale-input failsafe; event ``preflight``) until every link is ready, then starts
+the mission (event ``mission_start``; the trajectory and the weight schedule run on
+``t − t_start``, the startup grace counts from ``t_start``). A link not ready within
+``controller.preflight_timeout`` s fails the run (event ``preflight_timeout``, then the node
+a ``node_error`` with that reason, and the node raises at its next step: every vehicle not ready, its link stage, its autopilot's last words).
+
 Failsafe (latched, zero velocity commands = hover / hold): in realtime mode when, after
 ``controller.startup_grace`` s, a UAV state — or the payload / a robot state once it has been
 received — is older than ``controller.stale_timeout`` (``self.input_age``), or when the engine
@@ -52,8 +62,10 @@ from barlift.bus.messages import (
     ControllerErrors,
     ControllerStatus,
     EnvObstacles,
+    MissionClock,
     PayloadState,
     UavCmdVel,
+    UavLink,
     UavState,
     UgvCmdVel,
     UgvState,
@@ -61,8 +73,10 @@ from barlift.bus.messages import (
 from barlift.bus.node import Node
 from barlift.controller import tasks as tk
 from barlift.controller.formation import ControllerParams, FormationController, LandingParams, Measurement
+from barlift.controller.preflight import PreflightGate
 from barlift.controller.supervisor import FAILSAFE, IDLE, LANDING, NAVIGATION, SETTLED
 from barlift.sims.paths import PlanarPathParams
+from barlift.sims.vehicles import mission_gated
 
 UAV_TOPICS = ("uav/1/state", "uav/2/state")
 UGV_TOPICS = ("ugv/1/state", "ugv/2/state")
@@ -151,6 +165,13 @@ class ControllerNode(Node):
             "ugv/2/cmd_vel": UgvCmdVel,
             "controller/status": ControllerStatus,
         }
+        #: pre-flight gate (module docstring): the UAVs flown through links
+        self.gated = mission_gated(scenario)
+        self.gate = PreflightGate(self.gated, self.cp.preflight_timeout)
+        for i in self.gated:
+            self.inputs[f"uav/{i}/link"] = UavLink
+        if self.gated:
+            self.outputs["run/mission"] = MissionClock
         self._seen: set[str] = set()
         self._qm_prev: tuple[float, np.ndarray] | None = None
         self.steps = 0
@@ -187,6 +208,9 @@ class ControllerNode(Node):
             robot_reference=st.get("robot_reference"),
             k_v=float(self.cp.k_v),
         )
+        if self.gated:
+            g = self.gate
+            res["run/mission"] = MissionClock(t=t, k=k, started=g.state == "started", t_start=g.t_start)
         return res
 
     def warmup(self) -> None:
@@ -215,7 +239,8 @@ class ControllerNode(Node):
         ctl.update(meas, 0.02)
 
     def initial(self):
-        return self._outputs(self.ctl.hold_output(0.0, IDLE), IDLE)
+        stage = "preflight" if self.gate.waiting else IDLE
+        return self._outputs(self.ctl.hold_output(0.0, stage), stage)
 
     #: event kind -> the supervisor's time of that transition (the event's ``at``)
     _EVENT_AT = {"stage_switch": "t_switch", "touchdown": "t_touchdown", "settled": "t_settled",
@@ -240,7 +265,7 @@ class ControllerNode(Node):
 
     # ------------------------------------------------------------------------------------------
     def _stale(self, t: float, inputs) -> str | None:
-        if self.mode != "realtime" or t < self.cp.startup_grace:
+        if self.mode != "realtime" or self.gate.t_start is None or t < self.gate.t_start + self.cp.startup_grace:
             return None
         lim = self.cp.stale_timeout
         for topic in self.inputs:
@@ -250,6 +275,21 @@ class ControllerNode(Node):
             if age > lim:
                 return f"stale input '{topic}' (age {age:.3f} s > {lim:.3f} s)"
         return None
+
+    def _preflight(self, t: float, inputs) -> bool:
+        """The gate's step: True once the mission has started (then ``ctl.t0`` = its start);
+        raises when the bounded wait is over (module docstring)."""
+        if self.gate.state == "failed":  # the step after the events were published
+            raise RuntimeError(self.gate.reason)
+        state, events = self.gate.update(t, {i: inputs.get(f"uav/{i}/link") for i in self.gated})
+        for kind, detail in events:
+            self.event(kind, detail)
+        if state == "failed":
+            self.event("node_error", self.gate.reason)
+        if state == "started":
+            self.ctl.t0 = float(self.gate.t_start)
+            return True
+        return False
 
     def _robot_state(self, t: float, inputs):
         u1, u2 = inputs.get("ugv/1/state"), inputs.get("ugv/2/state")
@@ -270,6 +310,10 @@ class ControllerNode(Node):
         for k, v in inputs.items():
             if v is not None:
                 self._seen.add(k)
+        if self.gate.state != "started" and not self._preflight(t, inputs):
+            s1, s2 = inputs.get("uav/1/state"), inputs.get("uav/2/state")
+            q = None if s1 is None or s2 is None else self._q(s1, s2)
+            return self._outputs(self.ctl.hold_output(t, "preflight", q), "preflight")
         reason = self._stale(t, inputs)
         if reason is not None:
             for kind, detail in self.ctl.failsafe(t, reason):

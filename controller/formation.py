@@ -194,6 +194,10 @@ class ControllerParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True)
     # failsafe
     stale_timeout: Annotated[float, Meta(gt=0.0, description="realtime: input older than this (s) -> failsafe")] = 0.25
     startup_grace: Annotated[float, Meta(ge=0.0, description="no stale-input failsafe before this sim time, s")] = 1.0
+    #: pre-flight gate (controller/preflight.py): with vehicles flown through flight-controller
+    #: links the mission starts once every link reports ready, within this bounded wait
+    preflight_timeout: Annotated[float, Meta(gt=0.0, description="realtime: longest wait for every vehicle link to be ready, s")] = 300.0
+    preflight: Annotated[Literal["auto", "off"], Meta(description="auto: gate the mission on the links' readiness; off: start at t = 0")] = "auto"
     trajectory: BarTrajectoryParams = msgspec.field(default_factory=BarTrajectoryParams)
     scripted: ScriptedParams = msgspec.field(default_factory=ScriptedParams)
 
@@ -592,6 +596,9 @@ class FormationController:
         self.L = landing or LandingParams()
         self.geom = geometry or tk.Geometry(lam=self.p.lam)
         self.traj = BarTrajectory(self.p.trajectory)
+        #: mission start (run time, s): the trajectory and the weight schedule run on t − t0
+        #: (0; the pre-flight gate of vehicles flown through links sets it, controller/preflight.py)
+        self.t0 = 0.0
         self.path = PlanarPath(path or PlanarPathParams())
         self.sup = Supervisor(self.L, bar_weight)
         self.forces_lp = LowPass(self.p.force_tau)
@@ -672,7 +679,7 @@ class FormationController:
         f_raw = [0.0, 0.0]
         f_fil = [0.0, 0.0] if self.forces_lp.y is None else [float(x) for x in self.forces_lp.y]
         status = dict(
-            stage=stage, V=0.0, errors=_errors(), d=d, gamma1=g1, gamma2=g2, rho=self.p.rho(t),
+            stage=stage, V=0.0, errors=_errors(), d=d, gamma1=g1, gamma2=g2, rho=self.p.rho(t - self.t0),
             force_raw=f_raw, force_filtered=f_fil, reference=[0.0, 0.0, 0.0],
         )
         return Output(np.zeros(8), np.zeros(4), status)
@@ -681,7 +688,7 @@ class FormationController:
     def _nav_refs(self, t: float):
         """Navigation references at t (s): (D (4, 3) of ξ_ℓ*(t), [ξ1*, ξ2*] (lists, m), γ2*, γ̇2*,
         [ψ1*, ψ2*], [ψ̇1*, ψ̇2*]) (:func:`_uav_refs`)."""
-        D = self.traj.evaluate(t)
+        D = self.traj.evaluate(t - self.t0)
         o = _uav_refs(D, math.hypot(D[1, 0], D[1, 1]), self._vhat, self._psi_prev, 0.5 * self.d_ref).tolist()
         return D, [o[6:9], o[9:12]], o[0], o[1], o[2:4], o[4:6]
 
@@ -767,7 +774,7 @@ class FormationController:
         else:
             f_raw = np.zeros(2)
             f_fil = None
-        rho = p.rho(t)
+        rho = p.rho(t - self.t0)
         robots = meas.qm is not None
         rp = self._robot_path(rb, xi_m_dot) if robots else None
         # supervisor
@@ -848,7 +855,7 @@ class FormationController:
         else:
             g1_t = 0.0
         g1_dot_star = self.g1_rate.update(f.gamma1 + g1_t, dt) if p.gamma1_dot_ff == "filtered" else 0.0
-        D = self.traj.evaluate(t)
+        D = self.traj.evaluate(t - self.t0)
         paper = p.projector == "paper"
         J, b, contrib, vk, out = _nav_core(
             D, math.hypot(D[1, 0], D[1, 1]), self._vhat, self._psi_prev, 0.5 * self.d_ref, q, xl, bar_yaw, f.d,

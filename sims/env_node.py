@@ -1,6 +1,10 @@
 """``env`` node: wind and obstacles (DESIGN §2–3).
 
-No inputs. Outputs ``env/wind`` (spatially uniform wind, world ENU, m/s: ``[env.wind]``
+Input: ``run/mission`` (:class:`MissionClock`) only when the mission waits for flight-controller
+links (:func:`barlift.sims.vehicles.mission_gated`): the schedules then run on mission time
+``t − t_start`` and stand at their t = 0 values before the start (the controller's pre-flight
+gate, :mod:`barlift.controller.preflight`); otherwise none, and mission time is run time.
+Outputs ``env/wind`` (spatially uniform wind, world ENU, m/s: ``[env.wind]``
 segments and gusts plus ``[env.turbulence]`` Dryden turbulence seeded by ``run.seed``) and
 ``env/obstacles`` (positions and velocities of ``[[env.obstacles]]``, possibly empty lists), both
 at the stamp being produced.
@@ -8,9 +12,10 @@ at the stamp being produced.
 
 from __future__ import annotations
 
-from barlift.bus.messages import EnvObstacles, EnvWind
+from barlift.bus.messages import EnvObstacles, EnvWind, MissionClock
 from barlift.bus.node import Node
 from barlift.sims.obstacles import Obstacles
+from barlift.sims.vehicles import mission_gated
 from barlift.sims.wind import DrydenTurbulence, TurbulenceParams, Wind
 
 
@@ -21,6 +26,9 @@ class EnvNode(Node):
     def __init__(self, name, scenario, params=None):
         super().__init__(name, scenario, params)
         self.outputs = {"env/wind": EnvWind, "env/obstacles": EnvObstacles}
+        self.gated = bool(mission_gated(scenario))
+        if self.gated:
+            self.inputs = {"run/mission": MissionClock}
         self.wind: Wind | None = None
         self.obstacles: Obstacles | None = None
 
@@ -49,4 +57,9 @@ class EnvNode(Node):
 
     def step(self, t, dt, inputs):
         self._build()
+        if self.gated:
+            c = inputs.get("run/mission")
+            if c is None or not c.started or c.t_start is None:
+                return self._out(0.0, self.wind.step_list(0.0, dt))  # before the mission: t = 0
+            t = max(t - c.t_start, 0.0)
         return self._out(t + dt, self.wind.step_list(t, dt))

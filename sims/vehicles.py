@@ -63,3 +63,27 @@ def make_vehicle(uav_section: Any, env_section: Any, f_ext=None):
 
         return Kinematic(None, **kw)
     raise ValueError(f"uav model {model!r}: expected 'xcell', 'quad' or 'kinematic'")
+
+
+#: node kinds that fly a UAV through an external autopilot (the flight-controller link)
+LINK_KINDS = ("mavlink-autopilot",)
+
+
+def link_vehicles(scenario) -> list[int]:
+    """UAV indices flown through a flight-controller link: the ``params.index`` of every enabled
+    node of a kind in :data:`LINK_KINDS` (sorted). Their mission waits for the links' readiness
+    (the controller's pre-flight gate, :mod:`barlift.controller.preflight`)."""
+    out = set()
+    for decl in (getattr(scenario, "nodes", None) or {}).values():
+        if decl.enabled and decl.kind in LINK_KINDS and isinstance(decl.params.get("index"), int):
+            out.add(int(decl.params["index"]))
+    return sorted(out)
+
+
+def mission_gated(scenario) -> list[int]:
+    """The vehicles whose links gate the mission start (:func:`link_vehicles`), unless
+    ``[controller] preflight = "off"``: then none (the mission starts at t = 0)."""
+    cp = getattr(scenario, "controller", None)
+    if cp is not None and getattr(cp, "preflight", "auto") == "off":
+        return []
+    return link_vehicles(scenario)
