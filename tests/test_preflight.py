@@ -15,7 +15,6 @@ import pytest
 from barlift.bus.messages import EnvObstacles, MissionClock, UavLink, UavState
 from barlift.controller.controller_node import ControllerNode
 from barlift.controller.harness import paper_initial_state, paper_obstacle_states
-from barlift.controller.preflight import PreflightGate
 from barlift.deploy.scenario import load
 from barlift.sims.env_node import EnvNode
 from barlift.sims.vehicles import mission_gated
