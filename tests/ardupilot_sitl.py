@@ -9,6 +9,11 @@ scratch directory, connects with pymavlink on TCP 5760 + 10·instance (SITL wait
 it boots) and drives the GUIDED sequence of ``shared/notes/ardupilot.md``. Every physics frame
 is logged (physics time, true ENU velocity and position) so step responses are measured on the
 vehicle's true state in simulated time.
+
+:class:`CarriedBar` hangs barlift's payload (two cables and the bar) from the SITL vehicle: cable 1
+on its attachment point, cable 2 on a partner that moves rigidly with it (a perfect second
+carrier), stepped every 5 ms of physics time in the same thread, its cable-1 force fed back as
+the vehicle's external load.
 """
 
 from __future__ import annotations
@@ -25,6 +30,7 @@ from pymavlink import mavutil
 from barlift.bridges.ardupilot_json import JsonEndpoint, json_port, servo_packet
 from barlift.bridges.ardupilot_mixer import read_parm
 from barlift.bridges.ardupilot_physics import PARM_DIR, SitlVehicle
+from barlift.sims.payload import Payload
 
 M = mavutil.mavlink
 HOME = "-35.363261,149.165230,584,0"  # ArduPilot's CMAC test site (lat, lon, alt m, heading)
@@ -36,10 +42,15 @@ class SitlFlight:
     ``speedup``: SITL --speedup; ``record``: keep the raw servo datagrams."""
 
     def __init__(self, binary, uav, env, *, instance: int, workdir: Path, speedup: float = 10.0,
-                 parm: Path | None = None, record: bool = False):
+                 parm: Path | None = None, record: bool = False, bar: CarriedBar | None = None):
         self.model = uav.model
         self.parm = Path(parm or PARM_DIR / f"{self.model}.parm")
-        self.vehicle = SitlVehicle(uav, env, read_parm(self.parm))
+        self.bar = bar
+        if bar is None:
+            self.vehicle = SitlVehicle(uav, env, read_parm(self.parm))
+        else:  # on a launch support at [uav] position with the bar hanging below, trimmed for it
+            self.vehicle = SitlVehicle(uav, env, read_parm(self.parm), start="air", f_ext=bar.force.tolist())
+            self.vehicle.f_ext = bar.force.tolist()
         self.instance = instance
         self.endpoint = JsonEndpoint(json_port(instance))
         self.log: list[tuple] = []  # (t, vE, vN, vU, x, y, z, yaw) per 12 frames
@@ -70,6 +81,8 @@ class SitlFlight:
                     self.packets.append(servo_packet(fr.frame_rate, fr.frame_count, fr.pwm))
                 ep.reply(addr, v.frame(fr))
                 n += 1
+                if self.bar is not None and v.frame_rate and n % self.bar.frames(v.frame_rate) == 0:
+                    self.bar.step(v)
                 if n % 12 == 0:
                     s = v.state
                     with self._lock:
@@ -208,6 +221,62 @@ class SitlFlight:
         if self.mav is not None:
             self.mav.close()
         self.stdout.close()
+
+
+class CarriedBar:
+    """The bar on the SITL vehicle's cable (module docstring). ``scenario``: its ``[payload]`` and
+    ``[env]``, its ``[uav.1]`` the vehicle (attachment point ``attach_offset`` below the g.c.);
+    ``offset`` (3, world ENU m): the partner's attachment point from the vehicle's; ``period``:
+    the exchange period (s). ``force`` (3, world ENU N): cable 1's force on the vehicle;
+    ``log``: (t, ‖F‖, F_E, F_N, F_U, bar centre E, N, U) per step."""
+
+    def __init__(self, scenario, offset, period: float = 0.005):
+        env = scenario.env
+        self.payload = Payload(scenario.payload, rho=env.air_density, g=env.gravity)
+        self.offset = np.asarray(offset, float)
+        self.period = period
+        u = scenario.uav["1"]
+        a1 = np.asarray(u.position, float) - [0.0, 0.0, u.attach_offset]
+        self.payload.reset(np.array([a1, a1 + self.offset]), shape="static")
+        out = self.payload.outputs()
+        self.force = np.array(out.attach_force[0])
+        self.static_force = float(np.linalg.norm(self.force))
+        self.t = 0.0
+        self.log: list[tuple] = []
+
+    def frames(self, frame_rate: int) -> int:
+        return max(1, round(self.period * frame_rate))
+
+    def step(self, vehicle: SitlVehicle) -> None:
+        st = vehicle.state
+        a1, v1 = np.asarray(st["attach_point"], float), np.asarray(st["attach_velocity"], float)
+        out = self.payload.step(self.period, np.array([a1, a1 + self.offset]), np.array([v1, v1]))
+        self.force = np.array(out.attach_force[0])
+        vehicle.f_ext = self.force.tolist()
+        self.t = vehicle.t
+        self.log.append((vehicle.t, float(np.linalg.norm(self.force)), *self.force.tolist(), *out.bar_center.tolist()))
+
+
+def start_json_sitl(binary, model: str, instance: int, workdir: Path, speedup: float = 1.0) -> subprocess.Popen:
+    """ArduPilot SITL with ``--model JSON`` for a barlift run's ``ardupilot-physics`` node (the
+    README's command line) in its own scratch directory ``workdir`` (output in ``sitl.out``)."""
+    workdir = Path(workdir)
+    workdir.mkdir(parents=True, exist_ok=True)
+    out = open(workdir / "sitl.out", "wb")  # noqa: SIM115 - the child holds it
+    cmd = [str(binary), "--model", "JSON", "--speedup", str(speedup), "-I", str(instance), "-w",
+           "--defaults", str(PARM_DIR / f"{model}.parm"), "--home", HOME]
+    try:
+        return subprocess.Popen(cmd, cwd=workdir, stdout=out, stderr=subprocess.STDOUT)
+    finally:
+        out.close()
+
+
+def mission_overrides(instances: tuple[int, int]) -> list[str]:
+    """``--set`` overrides moving ``paper-ardupilot``'s two SITL instances to ``instances``."""
+    out = []
+    for n, i in zip((1, 2), instances, strict=True):
+        out += [f"nodes.phys{n}.params.instance={i}", f'mavlink.{n}.endpoint="tcp:127.0.0.1:{5760 + 10 * i}"']
+    return out
 
 
 def stop_process(proc: subprocess.Popen) -> None:

@@ -24,7 +24,15 @@ import pytest
 
 from barlift.deploy.scenario import load
 
-from .ardupilot_sitl import SitlFlight, sitl_binary, step_metrics, stop_process
+from .ardupilot_sitl import (
+    CarriedBar,
+    SitlFlight,
+    mission_overrides,
+    sitl_binary,
+    start_json_sitl,
+    step_metrics,
+    stop_process,
+)
 
 DATA = Path(__file__).parent / "data"
 
@@ -69,6 +77,51 @@ def test_guided_velocity_step(model, tmp_path):
               f"{np.round(st['velocity'], 2)}, rotor {st['rotor_speed']:.1f} rad/s, on ground {f.vehicle.on_ground}")
         print("STATUSTEXT:", f.texts[-12:])
         print((tmp_path / "sitl.out").read_text(errors="replace")[-1500:] if f.error else "")
+    assert not f.error, f.error
+
+
+@pytest.mark.timeout(1200)
+@pytest.mark.parametrize("model", ["xcell", "quad"])
+def test_guided_velocity_step_with_the_bar_on_its_cable(model, tmp_path):
+    """The same GUIDED 2 m/s north step with the bar on the vehicle's cable (CarriedBar: the
+    paper's payload, cable 2 on a partner 4 m east moving with the vehicle). The vehicle starts
+    on a launch support at the paper's UAV 1 pose with the bar in its static hang, takes off 1 m,
+    holds 5 s, steps. Acceptance as without the bar (90 % within 3 s, overshoot < 25 %); the
+    cable stays taut, and in the hover before the step it carries the static share within 5 %.
+    SITL at --speedup 2 (the payload is stepped every 5 ms of physics time in the same thread)."""
+    binary = sitl_binary(model)
+    var = "BARLIFT_ARDUPILOT_SITL_HELI" if model == "xcell" else "BARLIFT_ARDUPILOT_SITL"
+    if not binary:
+        pytest.skip(f"{var} is not set (path of the ArduPilot SITL binary)")
+    sc, _ = load("paper")
+    uav = msgspec.structs.replace(sc.uav["1"], model=model, yaw=0.0)
+    sc.uav["1"] = uav
+    bar = CarriedBar(sc, offset=[4.0, 0.0, 0.0])
+    instance = int(os.environ.get("BARLIFT_ARDUPILOT_SITL_INSTANCE", "7"))
+    f = SitlFlight(binary, uav, sc.env, instance=instance, workdir=tmp_path, speedup=2.0, bar=bar)
+    try:
+        f.connect()
+        t_arm = f.arm_guided()
+        t_up = f.takeoff(1.0)
+        t_hold = f.fly_velocity(0.0, 0.0, 0.0, 5.0)
+        t0 = f.fly_velocity(2.0, 0.0, 0.0, 8.0)
+        log, cab = f.log_array(), np.array(bar.log)
+        t90, overshoot = step_metrics(log, t0, 1, 2.0)
+        after = log[log[:, 0] >= t0]
+        hover = cab[(cab[:, 0] >= t_hold + 3.0) & (cab[:, 0] < t0)]
+        step = cab[cab[:, 0] >= t0]
+        print(f"\n{model} with the bar: armed at {t_arm:.1f} s, +1 m at {t_up:.1f} s (sim); 2 m/s north: "
+              f"t90 = {t90:.2f} s, overshoot = {100 * overshoot:.1f} %, final vN = {after[-1, 2]:.3f} m/s; "
+              f"cable 1 force: static {bar.static_force:.2f} N, hover mean {hover[:, 1].mean():.2f} N, "
+              f"during the step min {step[:, 1].min():.2f} / max {step[:, 1].max():.2f} N, "
+              f"last {step[-1, 1]:.2f} N; bar centre lag N {after[-1, 5] - step[-1, 6]:.2f} m")
+        assert t90 <= 3.0, f"2 m/s north with the bar: 90 % after {t90:.2f} s"
+        assert overshoot < 0.25, f"overshoot {100 * overshoot:.1f} %"
+        assert cab[:, 1].min() > 0.0, "a cable went slack"
+        assert abs(hover[:, 1].mean() - bar.static_force) < 0.05 * bar.static_force
+    finally:
+        f.close()
+        print("STATUSTEXT:", f.texts[-12:])
     assert not f.error, f.error
 
 
@@ -126,3 +179,42 @@ def test_lockstep_node_serves_sitl_frames(tmp_path):
         th.join(2)
         node.close()
         out.close()
+
+
+@pytest.mark.timeout(900)
+def test_mission_starts_when_both_links_are_ready(tmp_path):
+    """The two-SITL paper mission (paper-ardupilot-quad, realtime, SITL --speedup 1): the links
+    need tens of seconds (boot, EKF, GUIDED, arm, take-off) before their first telemetry; the
+    controller waits in ``preflight`` without a failsafe and starts the mission when both are
+    ready (``mission_start``), then flies 20 s of the navigation stage with the bar."""
+    from barlift.bridges.mcapio import read_json
+    from barlift.bus.messages import ControllerStatus, RunEvent
+
+    from .conftest import run
+
+    binary = sitl_binary("quad")
+    if not binary:
+        pytest.skip("BARLIFT_ARDUPILOT_SITL is not set (path of the ArduPilot SITL binary)")
+    base = int(os.environ.get("BARLIFT_ARDUPILOT_SITL_INSTANCE", "7")) + 1
+    inst = (base, base + 1)
+    procs = [start_json_sitl(binary, "quad", i, tmp_path / f"sitl{i}") for i in inst]
+    try:
+        sets = mission_overrides(inst) + ["run.duration=150.0", "run.stop_after_settled=0"]
+        res, path = run("paper-ardupilot-quad", tmp_path, overrides=sets, inproc=True)
+    finally:
+        for p in procs:
+            stop_process(p)
+    rec = read_json(path, ["run/events", "controller/status"])
+    events = [msgspec.convert(m, RunEvent) for m in rec["run/events"]]
+    status = [msgspec.convert(m, ControllerStatus) for m in rec["controller/status"]]
+    kinds = [e.kind for e in events]
+    print("\n" + "\n".join(f"{e.t:8.2f} {e.kind}: {e.detail}" for e in events if e.kind in (
+        "preflight", "mission_start", "failsafe", "link_stage", "preflight_timeout", "node_error")))
+    assert "mission_start" in kinds, f"the mission never started: {res.outcome_reason}"
+    start = next(e for e in events if e.kind == "mission_start")
+    assert "failsafe" not in kinds[:kinds.index("mission_start")], "failsafe before the mission start"
+    nav = [s for s in status if s.stage == "navigation"]
+    assert nav and nav[0].t >= start.t - 0.05 and nav[-1].t - nav[0].t >= 20.0
+    assert all(s.stage == "preflight" for s in status if s.t < start.t - 0.05)
+    assert 3.0 <= min(s.d for s in nav) and max(s.d for s in nav) <= 5.0
+
