@@ -63,8 +63,11 @@ def test_layout_is_well_formed(layout):
     assert calls == set(SERVICES)
 
 
-def test_every_message_path_is_a_field_of_the_runs_messages(layout):
-    plan, _, _ = make_plan(scn.load("paper")[0])
+@pytest.mark.parametrize("name", ["paper", "paper-ardupilot"])
+def test_every_message_path_is_a_field_of_the_runs_messages(layout, name):
+    """The layout serves the paper run and its ArduPilot SITL variant (whose uav/N/state comes
+    from the flight-controller links) alike."""
+    plan, _, _ = make_plan(scn.load(name)[0])
     topics = set(plan.producers) | {"run/events"}
     script = next(iter(layout["userNodes"].values()))["sourceCode"]
     assert 'inputs = ["controller/status"]' in script and f'output = "{SCRIPT_TOPIC}"' in script
