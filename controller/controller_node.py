@@ -313,7 +313,7 @@ class ControllerNode(Node):
         if self.gate.state != "started" and not self._preflight(t, inputs):
             s1, s2 = inputs.get("uav/1/state"), inputs.get("uav/2/state")
             q = None if s1 is None or s2 is None else self._q(s1, s2)
-            return self._outputs(self.ctl.hold_output(t, "preflight", q), "preflight")
+            return self._outputs(self.ctl.hold_output(0.0, "preflight", q), "preflight")  # mission time 0
         reason = self._stale(t, inputs)
         if reason is not None:
             for kind, detail in self.ctl.failsafe(t, reason):

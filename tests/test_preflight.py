@@ -80,6 +80,7 @@ def test_late_link_does_not_trip_the_failsafe_and_the_mission_starts_when_both_a
         clock = out["run/mission"]
         if t < t2 - 1e-9:
             assert stage == "preflight" and not clock.started, t
+            assert out["controller/status"].rho == 0.6  # the weight schedule at mission time 0
             assert out["uav/1/cmd_vel"].velocity == [0.0, 0.0, 0.0]
         else:
             assert stage == "navigation", (t, stage)
