@@ -310,7 +310,7 @@ class ControllerNode(Node):
         for k, v in inputs.items():
             if v is not None:
                 self._seen.add(k)
-        if self.gate.state != "started" and not self._preflight(t, inputs):
+        if self.gate.state != "started" and self.ctl.stage != FAILSAFE and not self._preflight(t, inputs):
             s1, s2 = inputs.get("uav/1/state"), inputs.get("uav/2/state")
             q = None if s1 is None or s2 is None else self._q(s1, s2)
             return self._outputs(self.ctl.hold_output(0.0, "preflight", q), "preflight")  # mission time 0

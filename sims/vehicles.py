@@ -81,9 +81,15 @@ def link_vehicles(scenario) -> list[int]:
 
 
 def mission_gated(scenario) -> list[int]:
-    """The vehicles whose links gate the mission start (:func:`link_vehicles`), unless
-    ``[controller] preflight = "off"``: then none (the mission starts at t = 0)."""
+    """The vehicles whose links gate the mission start (:func:`link_vehicles`) when the
+    scenario's controller is the formation controller (an enabled node of kind ``formation``,
+    or ``controller`` with ``[controller] kind = "formation"``), which holds the gate; none
+    with ``[controller] preflight = "off"`` or another controller (the mission starts at t = 0)."""
     cp = getattr(scenario, "controller", None)
-    if cp is not None and getattr(cp, "preflight", "auto") == "off":
+    ckind = getattr(cp, "kind", "formation")
+    if getattr(cp, "preflight", "auto") == "off":
+        return []
+    nodes = (getattr(scenario, "nodes", None) or {}).values()
+    if not any(d.enabled and (d.kind == "formation" or (d.kind == "controller" and ckind == "formation")) for d in nodes):
         return []
     return link_vehicles(scenario)

@@ -58,6 +58,8 @@ def test_scenario_gates_both_links():
     assert node.initial()["controller/status"].stage == "preflight"
     assert mission_gated(_scenario(preflight="off")) == []  # the switch: the mission starts at t = 0
     assert "uav/1/link" not in _node(_scenario(preflight="off")).inputs
+    sitl, _ = load("ardupilot-sitl")  # one link, the scripted controller: no gate (its schedule is run time)
+    assert mission_gated(sitl) == [] and not EnvNode("env", sitl, {}).inputs
 
 
 def test_late_link_does_not_trip_the_failsafe_and_the_mission_starts_when_both_are_ready():
