@@ -35,8 +35,9 @@ flight-controller links (:func:`barlift.sims.vehicles.mission_gated`; ``controll
 commands, no stale-input failsafe; event ``preflight``) until every link is ready, then starts
 the mission (event ``mission_start``; the trajectory and the weight schedule run on
 ``t − t_start``, the startup grace counts from ``t_start``). A link not ready within
-``controller.preflight_timeout`` s fails the run (event ``preflight_timeout``, then the node
-a ``node_error`` with that reason, and the node raises at its next step: every vehicle not ready, its link stage, its autopilot's last words).
+``controller.preflight_timeout`` s fails the run: events ``preflight_timeout`` and
+``node_error`` with the reason (every vehicle not ready, its link stage, its autopilot's mode
+and last words), then the node raises with it at its next step (the run ends ``failed``).
 
 Failsafe (latched, zero velocity commands = hover / hold): in realtime mode when, after
 ``controller.startup_grace`` s, a UAV state — or the payload / a robot state once it has been
