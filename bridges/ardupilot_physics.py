@@ -27,7 +27,9 @@ Output: ``uav/N/state`` (:class:`UavState`, the model's true state, as the ``uav
 Timing: in realtime mode a thread answers every frame as it arrives (SITL paces itself to the
 wall clock × ``--speedup``) and each bus step publishes the latest state and hands the latest
 inputs to that thread; frames that stop for ``frame_timeout`` raise a ``sitl_lost`` event on
-``run/events`` (``sitl_restored`` when they come back). In lockstep mode the node is a lockstep participant: a step of period P
+``run/events`` (``sitl_restored`` when they come back); the status's ``physics_lag`` (s) is how
+far SITL's time is behind the bus's since SITL's first frame (SITL boots when its link
+connects), the measure of that pacing. In lockstep mode the node is a lockstep participant: a step of period P
 serves exactly P·frame_rate SITL frames (P must be a multiple of 1/frame_rate) with the step's
 inputs, so the physics sees the same inputs for the same frames whatever the wall clock does.
 
@@ -216,6 +218,8 @@ class ArdupilotPhysicsNode(Node):
         self._stop = threading.Event()
         self._error = ""
         self._last_frame: float | None = None  # monotonic time of the last frame (realtime)
+        self._bus_t = 0.0  # the bus time this node has reached (s)
+        self._bus_t0: float | None = None  # bus time of the first SITL frame seen by a step (s)
         self._lost = False
 
     def _build(self) -> SitlVehicle:
@@ -276,6 +280,9 @@ class ArdupilotPhysicsNode(Node):
         wind = inputs.get("env/wind")
         v.f_ext = [0.0, 0.0, 0.0] if att is None else list(att.force)
         v.wind = [0.0, 0.0, 0.0] if wind is None else list(wind.velocity)
+        if self._bus_t0 is None and v.steps:
+            self._bus_t0 = t - v.t
+        self._bus_t = t + dt
         if self.mode != "realtime":
             self._serve_until(t + dt)
         elif self._last_frame is not None:
@@ -290,8 +297,11 @@ class ArdupilotPhysicsNode(Node):
         ep, v = self.endpoint, self.vehicle
         if ep is None or v is None:
             return {}
-        return {"sitl_frames": ep.frames, "sitl_dropped": ep.dropped, "sitl_resets": v.resets,
-                "sitl_resends": v.resends, "physics_time": v.t, "on_ground": v.on_ground}
+        out = {"sitl_frames": ep.frames, "sitl_dropped": ep.dropped, "sitl_resets": v.resets,
+               "sitl_resends": v.resends, "physics_time": v.t, "on_ground": v.on_ground}
+        if self._bus_t0 is not None:  # realtime pacing: SITL's time behind the bus's since its first frame
+            out["physics_lag"] = self._bus_t - self._bus_t0 - v.t
+        return out
 
     def close(self) -> None:
         self._stop.set()
