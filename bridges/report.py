@@ -13,16 +13,23 @@ recorded samples (the recorder samples every topic uniformly):
 - ``first_avoidance_time``: first ``controller/status`` sample with V > 0 (paper ≈ 7 s).
 - ``rho_change_time``: first sample whose ρ differs from the initial one (paper ≈ 45 s).
 - ``stage_switch_time``: first ``controller/status`` sample in stage ``landing`` (fallback: the
-  first ``run/events`` ``stage_switch``) (paper 134.1 s).
+  first ``run/events`` ``stage_switch`` to landing) (paper 134.1 s).
 - ``settled_time``: the ``run/events`` ``settled`` event — its structured ``at`` field (the
   start of the settle second, NOTES §4), else its stamp (fallback: first status sample in
   stage ``settled``) (paper 167.2 s). ``touchdown_time`` likewise.
 - ``final_bar_error_xy`` / ``final_bar_error_z``: last ``payload/state`` bar centre vs the
   robots' midpoint (last ``ugv/j/state``) in x-y, and its z minus the landing height (the
   robots' mean ``platform_height``).
+- ``bar_ground_contacts`` / ``bar_body_contacts``: payload exchange periods that ended with a
+  bar point on the ground / inside a robot's body (the counters of the last ``payload/state``,
+  :mod:`barlift.sims.robot_body`); 0 for a clean landing. ``settled_slip_xy``: largest x-y
+  displacement of the bar centre relative to the robots' midpoint after settling, in the frame
+  of the robots' line (m; the bar dragged on its platforms shows here).
 - ``d_band_fraction``: fraction of the navigation-stage samples with d in [d_min, d_max]
   (``controller/status`` d; band from ``run/meta``'s scenario ``controller.d_min/d_max`` if
-  given, else [3, 5] m); ``d_nav_min``/``d_nav_max``.
+  given, else [3, 5] m); ``d_nav_min``/``d_nav_max``. "Navigation" here and below includes the
+  ``rendezvous`` stage (after the trajectory's end, the same law (19) flies the formation to
+  the robots with the same d band).
 - ``V_max``, ``V_max_time``; ``avoidance_windows``: runs of consecutive samples with V > 0,
   as [first, last] sample times.
 - ``bar_rms_outside`` / ``bar_rms_inside``: RMS of ‖(x̃, ỹ, z̃)‖ (``controller/status`` errors)
@@ -109,6 +116,8 @@ class _Payload(msgspec.Struct):
     t: float
     bar_center: list[float]
     bar_ends: list[list[float]]
+    ground_contacts: int = 0
+    body_contacts: int = 0
 
 
 class _Ugv(msgspec.Struct):
@@ -403,7 +412,8 @@ def _fill(rec: Recording, raw: dict, ns: dict) -> None:
                             "h": np.array([m.platform_height for m in msgs], dtype=float)}
         elif kind == "payload":
             rec.payload = {"t": t, "center": _arr([m.bar_center for m in msgs], 3),
-                           "ends": np.asarray([m.bar_ends for m in msgs], dtype=float)}
+                           "ends": np.asarray([m.bar_ends for m in msgs], dtype=float),
+                           "contacts": (msgs[-1].ground_contacts, msgs[-1].body_contacts) if msgs else (0, 0)}
         elif kind == "status":
             st = {"t": t, "stage": np.array([m.stage for m in msgs]), "V": np.array([m.V for m in msgs]),
                   "d": np.array([m.d for m in msgs]), "rho": np.array([m.rho for m in msgs]),
@@ -500,7 +510,7 @@ def event_times(rec: Recording) -> dict[str, float | None]:
     t = st["t"]
     switch = _first(t, st["stage"] == "landing")
     if switch is None:
-        switch = _event_time(rec, "stage_switch", "landing") or _event_time(rec, "stage_switch")
+        switch = _event_time(rec, "stage_switch", "-> landing")  # not "navigation -> rendezvous"
     touchdown = _event_time(rec, "touchdown")
     if touchdown is None:
         touchdown = _first(t, st["stage"] == "touchdown")
@@ -514,6 +524,28 @@ def event_times(rec: Recording) -> dict[str, float | None]:
 
 def _interp(t_src: np.ndarray, x: np.ndarray, t_dst: np.ndarray) -> np.ndarray:
     return np.stack([np.interp(t_dst, t_src, x[:, a]) for a in range(x.shape[1])], axis=1)
+
+
+def _settled_slip(rec: Recording, t_settled: float | None) -> float | None:
+    """Largest x-y displacement (m) of the bar centre relative to the robots' midpoint, in the
+    frame of the robots' line, from the settled time to the end (None if not settled): 0 for a
+    bar carried without slipping."""
+    if t_settled is None or not rec.ugv:
+        return None
+    tp, c = rec.payload["t"], rec.payload["center"]
+    k = tp >= t_settled
+    if not k.any():
+        return None
+    ids = sorted(rec.ugv)
+    pos = [_interp(rec.ugv[j]["t"], rec.ugv[j]["pos"], tp[k]) for j in ids]
+    mid = np.mean(pos, axis=0)
+    rel = c[k, :2] - mid
+    if len(pos) >= 2:  # in the frame of the robots' line (robot 1 -> robot 2): they turn on their path
+        line = pos[1] - pos[0]
+        g = np.arctan2(line[:, 1], line[:, 0])
+        cg, sg = np.cos(g), np.sin(g)
+        rel = np.stack([cg * rel[:, 0] + sg * rel[:, 1], -sg * rel[:, 0] + cg * rel[:, 1]], axis=1)
+    return _f(np.max(np.linalg.norm(rel - rel[0], axis=1)))
 
 
 def metrics_of(rec: Recording) -> dict:
@@ -539,9 +571,15 @@ def metrics_of(rec: Recording) -> dict:
     m["final_bar_error_z"] = _f(c[2] - h_r)
     m["landing_height"] = _f(h_r)
 
+    # bar contacts the payload does not resist (sims/robot_body.py) and slip once settled
+    g_n, b_n = rec.payload.get("contacts", (0, 0))
+    m["bar_ground_contacts"] = int(g_n)
+    m["bar_body_contacts"] = int(b_n)
+    m["settled_slip_xy"] = _settled_slip(rec, m["settled_time"])
+
     # UAV distance band over the navigation stage
     lo, hi = _band(rec)
-    nav = st["stage"] == "navigation"
+    nav = np.isin(st["stage"], ("navigation", "rendezvous"))  # the law (19) in both
     d = st["d"]
     m["d_band"] = [lo, hi]
     m["d_band_fraction"] = _f(np.mean((d[nav] >= lo) & (d[nav] <= hi))) if nav.any() else None
@@ -623,6 +661,7 @@ def metrics_of(rec: Recording) -> dict:
 METRIC_NAMES = frozenset((
     "truncated", "duration", "final_stage", "first_avoidance_time", "rho_change_time", "stage_switch_time",
     "touchdown_time", "settled_time", "final_bar_error_xy", "final_bar_error_z", "landing_height", "d_band",
+    "bar_ground_contacts", "bar_body_contacts", "settled_slip_xy",
     "d_band_fraction", "d_nav_min", "d_nav_max", "V_max", "V_max_time", "avoidance_windows", "bar_rms_outside",
     "bar_rms_inside", "bar_yaw_rms", "obstacles", "wind_window",
 ))

@@ -23,7 +23,8 @@ What it computes each step (NOTES §3, §5):
   path following on the closest point s(t) before and after the switch, and the stage
   supervisor (:mod:`barlift.controller.supervisor`).
 
-Choices beyond NOTES (each a switch; defaults in brackets):
+Choices beyond NOTES (each a switch; defaults in brackets; ``controller.law = "paper"`` turns the
+extra terms of the law off at once, README "Terms beyond the paper's law"):
 
 - ``controller.d_band`` ["constraint"]: while d is outside [d_min, d_max] its row also joins
   priority 1, so the bar x-y task cannot leak through N1·N2 into d while V > 0 ("task" = (19)
@@ -35,14 +36,14 @@ Choices beyond NOTES (each a switch; defaults in brackets):
   robots would end up under the wrong ends; with keep_order the landing bar-yaw error is
   wrap_2π(θ* + π − bar yaw) and the robots' relative orientation tracks the bar yaw (θ* + π
   before the switch and once settled) modulo 2π.
-- ``controller.a_l_gain`` [1 = paper]: scale of the swing feedforward A_ℓ. With perfectly
+- ``controller.a_l_gain`` [0; 1 = paper]: scale of the swing feedforward A_ℓ. With perfectly
   tracking (kinematic) UAVs and a measured α̇ it forms a loop of gain a_l_gain through the
   pendulum; 1 and 0.5 diverge within seconds against the lumped-mass payload, 0 does not.
 - ``landing.swing_damping``, ``swing_lead``, ``swing_washout`` [0, 0, 0 = paper]: anti-sway
   term c·h·(sin α + τ_s cos α·α̇)·e⊥, washed out with τ_w, in the x-y rows of the landing law
   (landing and touchdown): the measured-bar x-y loop undamps the bar's lateral pendulum when the
   UAVs lag their commands.
-- ``controller.sway_damping``, ``sway_lead``, ``sway_washout`` [0, 0, 0 = paper]: anti-sway of
+- ``controller.sway_damping``, ``sway_lead``, ``sway_washout`` [[1, 1, 1, 0.5, 1], 0, 4 s; 0 = paper]: anti-sway of
   every bar row in navigation, landing and touchdown (until a bar end touches its platform):
   c_j·washout(s_j + τ_s ṡ_j) with s the measured bar's offset from its static hang under the
   suspension (:func:`barlift.controller.tasks.sway_offset`: lateral, longitudinal, vertical,
@@ -51,6 +52,10 @@ Choices beyond NOTES (each a switch; defaults in brackets):
   cables (lateral and longitudinal swing, torsion, bounce, pitching); the term gives ≈ (c − k)/2
   back. With kinematic UAVs and the real payload the paper's law alone lets these swings grow
   until the cables go slack (issue 6).
+- ``controller.d_margin`` [0.25 m; 0 = paper]: the d task acts outside [d_min + margin,
+  d_max − margin], so that vehicles lagging their commands keep the real d inside the band.
+- ``controller.rendezvous``, ``controller.floor``, ``controller.trajectory.end``: the rendezvous
+  stage and the references' terrain clearance (:mod:`barlift.controller.rendezvous`).
 - ``controller.projector`` ["paper"], ``controller.jacobian`` ["exact"],
   ``controller.gamma1_dot_ff`` ["zero"], ``zm_dot_ff`` / ``gamma2_dot_ff`` ["filtered", τ =
   ``ff_tau``].
@@ -70,14 +75,25 @@ import numpy as np
 from msgspec import Meta
 from numba import njit
 
+from barlift.controller import landing as lg
 from barlift.controller import nullspace as ns
 from barlift.controller import tasks as tk
+from barlift.controller.disturbance import DRateObserver
+from barlift.controller.rendezvous import (
+    FloorParams,
+    RendezvousParams,
+    RendezvousReference,
+    floor_clip,
+    floor_height,
+    trajectory_end,
+)
 from barlift.controller.scripted import ScriptedParams
 from barlift.controller.supervisor import (
     FAILSAFE,
     IDLE,
     LANDING,
     NAVIGATION,
+    RENDEZVOUS,
     SETTLED,
     TOUCHDOWN,
     Supervisor,
@@ -109,8 +125,9 @@ class ControllerParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True)
     varsigma: Annotated[float, Meta(gt=0.0, lt=1.0, description="ς: V_i < ς counts as 0")] = 0.001
     # task 2: distance band (13), weight distribution, bar altitude
     #: the band the d task acts on is [d_min + d_margin, d_max − d_margin]: with vehicles that
-    #: lag their commands (helicopters), a margin keeps the real d inside [d_min, d_max]
-    d_margin: Annotated[float, Meta(ge=0.0, description="inner margin of the d band the controller enforces, m")] = 0.0
+    #: lag their commands (helicopters, ≈ 0.8 s), a margin keeps the real d inside [d_min, d_max]
+    #: (0 = the paper's band)
+    d_margin: Annotated[float, Meta(ge=0.0, description="inner margin of the d band the controller enforces, m (0 = paper)")] = 0.25
     d_min: Annotated[float, Meta(gt=0.0, description="lower end of the UAV distance band, m")] = 3.0
     d_max: Annotated[float, Meta(gt=0.0, description="upper end of the UAV distance band, m")] = 5.0
     k_d: Annotated[list[Gain], Meta(min_length=2, max_length=2, description="(k_d,1 m/s, k_d,2 1/m)")] = (
@@ -162,7 +179,7 @@ class ControllerParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True)
     #: growth of the measured-bar loop stays, at a frequency raised by 1/√(1 − a)) and an
     #: ill-posed loop for a = 1, which diverges within seconds with the sampled controller.
     #: Use 0 and the anti-sway term (``sway_damping``) instead.
-    a_l_gain: Annotated[float, Meta(ge=0.0, le=1.0, description="scale of the swing feedforward A_ℓ; 1 = paper")] = 1.0
+    a_l_gain: Annotated[float, Meta(ge=0.0, le=1.0, description="scale of the swing feedforward A_ℓ; 1 = paper")] = 0.0
     ff_tau: Annotated[float, Meta(gt=0.0, description="low-pass time constant of the finite-difference feedforwards, s")] = 0.3
     #: anti-sway ("suspension damping"; 0 = the paper's law) in navigation, landing and touchdown
     #: until a bar end touches its platform (then the bar no longer hangs free; the term stays off).
@@ -188,9 +205,26 @@ class ControllerParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True)
     sway_damping: Annotated[
         list[Annotated[float, Meta(ge=0.0)]],
         Meta(min_length=5, max_length=5, description="[c_lateral, c_longitudinal, c_vertical, c_yaw, c_pitch] 1/s (0 = paper)"),
-    ] = msgspec.field(default_factory=lambda: [0.0, 0.0, 0.0, 0.0, 0.0])
+    ] = msgspec.field(default_factory=lambda: [1.0, 1.0, 1.0, 0.5, 1.0])
     sway_lead: Annotated[float, Meta(ge=0.0, description="τ_s: lead of the horizontal anti-sway terms on the offset rate, s")] = 0.0
-    sway_washout: Annotated[float, Meta(ge=0.0, description="τ_w: washout (high-pass) time constant of the anti-sway term, s (0 = none)")] = 0.0
+    sway_washout: Annotated[float, Meta(ge=0.0, description="τ_w: washout (high-pass) time constant of the anti-sway term, s (0 = none)")] = 4.0
+    #: disturbance feed-forward of the d task in navigation and rendezvous
+    #: (:mod:`barlift.controller.disturbance`): δ̂ = Q(ḋ_m − G_n J_d v_c), the part of the
+    #: measured d rate (UAV velocities) the commands do not explain, with G_n = 1/(1 + τ_v s)
+    #: the vehicles' nominal velocity lag and Q = 1/(1 + τ s); −δ̂ is added to the d row, so
+    #: that steady wind and slow turbulence no longer walk d to its band's edge. 0 = off (paper)
+    d_observer_tau: Annotated[float, Meta(ge=0.0, description="τ: filter of the d-rate disturbance estimate, s (0 = off, paper)")] = 2.0
+    d_observer_lag: Annotated[float, Meta(ge=0.0, description="τ_v: the vehicles' nominal velocity lag in the d-rate observer, s")] = 0.8
+    #: weak pull of d to the band's centre d_ref = (d_min + d_max)/2 in navigation and rendezvous,
+    #: k_c (d_ref − d) added to the d row: the band law is flat inside the band, so what the
+    #: observer does not cancel (the vehicles' transients, which its nominal lag models only
+    #: approximately) would still walk d to an edge; 1/k_c = 20 s is slow beside the band law's
+    #: slope (0.375/s) and the other tasks. 0 = off (paper)
+    d_centering: Annotated[float, Meta(ge=0.0, description="k_c: pull of d to the band's centre, 1/s (0 = off, paper)")] = 0.05
+    #: "family" (default): the typed defaults above, one set that serves every campaign family
+    #: (README "Terms beyond the paper's law"); "paper": the paper's literal law (19)/(20) —
+    #: every term beyond it off, whatever the fields say (:meth:`literal`)
+    law: Annotated[Literal["family", "paper"], Meta(description="'family' (defaults with the extra terms) or 'paper' (the literal law)")] = "family"
     # failsafe
     stale_timeout: Annotated[float, Meta(gt=0.0, description="realtime: input older than this (s) -> failsafe")] = 0.25
     startup_grace: Annotated[float, Meta(ge=0.0, description="no stale-input failsafe before this sim time, s")] = 1.0
@@ -199,6 +233,10 @@ class ControllerParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True)
     preflight_timeout: Annotated[float, Meta(gt=0.0, description="realtime: longest wait for every vehicle link to be ready, s")] = 300.0
     preflight: Annotated[Literal["auto", "off"], Meta(description="auto: gate the mission on the links' readiness; off: start at t = 0")] = "auto"
     trajectory: BarTrajectoryParams = msgspec.field(default_factory=BarTrajectoryParams)
+    #: after the trajectory's end: fly to the robots (barlift.controller.rendezvous)
+    rendezvous: RendezvousParams = msgspec.field(default_factory=RendezvousParams)
+    #: terrain clearance of the navigation and rendezvous references (barlift.controller.rendezvous)
+    floor: FloorParams = msgspec.field(default_factory=FloorParams)
     scripted: ScriptedParams = msgspec.field(default_factory=ScriptedParams)
 
     def __post_init__(self):
@@ -212,6 +250,14 @@ class ControllerParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True)
         for t0, r in self.rho_schedule:
             if not 0.0 < r < 1.0:
                 raise ValueError(f"controller.rho_schedule: ρ must be in (0, 1), got {r} at t={t0}")
+
+    def literal(self) -> ControllerParams:
+        """These parameters with every term beyond the paper's law (19) off (``law = "paper"``):
+        d_margin 0, d_band "task", A_ℓ gain 1, no anti-sway (sway_damping, lead, washout 0), no
+        wind/load feed-forward. The gains, the trajectory, the rendezvous and the floor stay."""
+        return msgspec.structs.replace(
+            self, d_margin=0.0, d_band="task", a_l_gain=1.0, sway_damping=[0.0] * 5, sway_lead=0.0, sway_washout=0.0,
+            d_observer_tau=0.0, d_centering=0.0)
 
     def rho(self, t: float) -> float:
         """UAV 1's weight share ρ at time t (s)."""
@@ -262,6 +308,56 @@ class LandingParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     swing_damping: Annotated[float, Meta(ge=0.0, description="c: suspension velocity per metre of lateral bar swing h sin α in landing and touchdown, 1/s (0 = paper)")] = 0.0
     swing_lead: Annotated[float, Meta(ge=0.0, description="τ_s: lead of the swing-damping term on the swing rate (≈ the UAVs' velocity lag), s")] = 0.0
     swing_washout: Annotated[float, Meta(ge=0.0, description="τ_w: washout (high-pass) time constant of the swing-damping term, s (0 = none)")] = 0.0
+    # -- landing guard (controller/landing.py, issue 14): funnel, descent bound, go-around ------
+    #: the funnel, the descent-rate bound and the go-around of :mod:`barlift.controller.landing`
+    #: (false: the bar-height reference is the paper's z_m, which a high switch drives down at
+    #: more than 1 m/s)
+    funnel: bool = True
+    clearance: Annotated[float, Meta(gt=0.0, description="h_c: the bar comes below h_r + h_c only when aligned, m")] = 0.5
+    touchdown_yaw: Annotated[float, Meta(gt=0.0, description="aligned: bar yaw within this of the robots' line, rad")] = 0.15
+    touchdown_swing: Annotated[float, Meta(gt=0.0, description="aligned: swing amplitude below this, m")] = 0.2
+    swing_end_velocity: bool = False  # landing guard: the swing also from the bar ends' velocity (controller/landing.py)
+    #: off by default: the distance of a bar end from its robot's control point mixes the along-
+    #: track play of the platform (0.25 m half-length) with the across-track one (0.2 m); with
+    #: the quadrotors the robots' spacing drifts to ≈ 2.3 m (ends 0.15–0.19 m along-track from
+    #: the control points, still on the platforms) and 0.15 m never let the bar down
+    touchdown_end: Annotated[float, Meta(ge=0.0, description="aligned: each bar end within this of its robot's control point, m (0 = off)")] = 0.0
+    funnel_slope: Annotated[float, Meta(ge=0.0, description="s: funnel height per metre of misplacement of a bar end, m/m")] = 1.0
+    max_descent_rate: Annotated[float, Meta(gt=0.0, description="the bar-height reference descends at most this fast, m/s")] = 0.3
+    final_descent_rate: Annotated[float, Meta(gt=0.0, description="slowest descent toward the funnel floor, m/s")] = 0.05
+    funnel_tau: Annotated[float, Meta(ge=0.0, description="descent speed ≤ (distance to the funnel floor)/τ, s (0 = off)")] = 2.0
+    climb_rate: Annotated[float, Meta(gt=0.0, description="the reference climbs (funnel, go-around) at most this fast, m/s")] = 0.3
+    #: 2.5: with touchdown_xy = 0.1 m the final descent is aborted when the bar centre is 0.25 m
+    #: off, the half-length of the robots' platforms (0.5 m along the robots' line, along which
+    #: the bar lies): beyond it an end can leave its platform. 2.0 aborted the quadrotors'
+    #: landing (paper-quad) on a 0.20 m surge at touchdown with both ends still on the platforms.
+    go_around_factor: Annotated[float, Meta(ge=1.0, description="final descent aborted beyond this × the touchdown tolerances")] = 2.5
+    go_around_height: Annotated[float, Meta(gt=0.0, description="go-around / hold height of the bar above h_r, m")] = 1.0
+    realign_time: Annotated[float, Meta(ge=0.0, description="aligned this long after a go-around before a new approach, s")] = 1.0
+    max_go_arounds: Annotated[int, Meta(ge=0, description="go-arounds before the landing is held (outcome incomplete)")] = 3
+    platform_timeout: Annotated[float, Meta(gt=0.0, description="a robot state older than this is a lost platform, s")] = 0.5
+    #: settled stage: "unload" — each UAV descends while its measured cable force exceeds
+    #: ``unload_fraction`` of the bar weight and ``unload_depth`` further, and the UAV distance d
+    #: is held at its value at settling (the bar's weight stays on the platforms, see
+    #: FormationController._unload), and the robots keep the distance and the offset of their
+    #: line from the path angle that they settled with (the bar rests across both platforms:
+    #: turning their line back to θ* + π or re-spacing them slid it on them); "hold" — the UAVs hold the height they had at settling
+    #: (the earlier behaviour: the robots' motion reloads a taut cable).
+    settled_mode: Literal["unload", "hold"] = "unload"
+    unload_fraction: Annotated[float, Meta(gt=0.0, lt=0.5, description="settled: cable force target, share of the bar weight")] = 0.05
+    unload_depth: Annotated[float, Meta(ge=0.0, description="settled: the UAVs go on this far below where their cable went slack, m")] = 0.3
+    unload_rate: Annotated[float, Meta(gt=0.0, description="settled: UAV descent rate while unloading, m/s")] = 0.1
+    settle_break_time: Annotated[float, Meta(gt=0.0, description="settled: a contact below the share this long breaks the settle, s")] = 0.1
+
+
+def _law(p: ControllerParams, L: LandingParams) -> tuple[ControllerParams, LandingParams]:
+    """The parameters in effect: as given (``controller.law = "family"``) or, for "paper", with
+    every term beyond the paper's law off (:meth:`ControllerParams.literal`; landing: no swing
+    damping, no landing guard, the UAVs holding their height once settled)."""
+    if p.law != "paper":
+        return p, L
+    return p.literal(), msgspec.structs.replace(L, swing_damping=0.0, swing_lead=0.0, swing_washout=0.0,
+                                                funnel=False, settled_mode="hold")
 
 
 # ----------------------------------------------------------------------------------------------
@@ -274,7 +370,8 @@ class Measurement:
     alpha_dot (rad, rad/s), forces (2,) ‖F_i‖ N, contact (2,) bool, contact_force (2,) N.
     bar_end_velocities (2, 3) m/s and q_dot (8,) [UAV velocities m/s, yaw rates rad/s]: the
     rate of the anti-sway offset (``controller.sway_lead``; without them the lead is off).
-    Robots: qm (4,) control points m, qm_dot (4,) m/s. Obstacles: (N, 3) m, (N, 3) m/s.
+    Robots: qm (4,) control points m, qm_dot (4,) m/s, qm_age (s) age of the older robot
+    state (the landing guard's lost-platform test). Obstacles: (N, 3) m, (N, 3) m/s.
     """
 
     t: float
@@ -292,6 +389,7 @@ class Measurement:
     contact_force: tuple[float, float] | None = None
     qm: np.ndarray | None = None
     qm_dot: np.ndarray | None = None
+    qm_age: float = 0.0
     obstacles: np.ndarray | None = None
     obstacle_velocities: np.ndarray | None = None
 
@@ -431,7 +529,7 @@ def _sway_gain(q, e, lB, lC, attach_offset, lam, d, gamma2, J_d, J_gamma1, J_gam
 
 @njit(cache=True)
 def _nav_core(D, sp, vhat, psi_prev, half, q, xl, bar_yaw, d, Jm, X, J_V, V, A_V, g1_t, g1_dot_star, sway, has_sway,
-              K, band, solve):
+              K, band, solve, d_ff):
     """The navigation stage (paper Section 4.1, NOTES §5) in one call: the references of
     :func:`_uav_refs` (D, sp, vhat, psi_prev, half as there), the task errors d̃ (13), z̃_ℓ, x̃_ℓ,
     ỹ_ℓ (measured bar centre xl), γ̃2 (measured bar yaw, modulo π), ψ̃_i (modulo 2π) and γ̃1
@@ -443,7 +541,8 @@ def _nav_core(D, sp, vhat, psi_prev, half, q, xl, bar_yaw, d, Jm, X, J_V, V, A_V
               γ̇2* + k_γ2,1 tanh(k_γ2,2 γ̃2)]                                       (17)
         b4 = [ψ̇_i* + k_ψi,1 tanh(k_ψi,2 ψ̃_i)]_i                                     (18)
 
-    with the anti-sway term sway (5,) [x, y, z, γ2, γ1] added to the bar rows when has_sway
+    with the d-rate disturbance feed-forward d_ff (m/s, :mod:`barlift.controller.disturbance`) added
+    to the d row, the anti-sway term sway (5,) [x, y, z, γ2, γ1] added to the bar rows when has_sway
     (not to the γ1 row: that one distributes the weight), the d row also in priority 1 when
     band (``d_band = "constraint"``) and d̃ ≠ 0, the stacked Jacobian (:func:`_stack_tasks`) and,
     when solve, the law (19) with the paper's projectors (nullspace ``_paper``). Jm (12, 8) and
@@ -463,7 +562,7 @@ def _nav_core(D, sp, vhat, psi_prev, half, q, xl, bar_yaw, d, Jm, X, J_V, V, A_V
     b = np.empty(m1 + 8)
     b[0] = ns.nb_rhs_avoidance(V, A_V, K[0])[0]
     r = m1
-    b[r] = K[1] * math.tanh(K[2] * d_t)
+    b[r] = K[1] * math.tanh(K[2] * d_t) + d_ff
     if m1 == 2:  # the d row joins priority 1
         b[1] = b[r]
     b[r + 1] = g1_dot_star + g1_t
@@ -592,13 +691,17 @@ class FormationController:
         geometry: tk.Geometry | None = None,
         bar_weight: float = 4.75 * 9.7917,
     ):
-        self.p = params or ControllerParams()
-        self.L = landing or LandingParams()
+        self.p, self.L = _law(params or ControllerParams(), landing or LandingParams())
         self.geom = geometry or tk.Geometry(lam=self.p.lam)
         self.traj = BarTrajectory(self.p.trajectory)
         #: mission start (run time, s): the trajectory and the weight schedule run on t − t0
         #: (0; the pre-flight gate of vehicles flown through links sets it, controller/preflight.py)
         self.t0 = 0.0
+        self.rdv = RendezvousReference(self.p.rendezvous)
+        self._t_end = trajectory_end(self.p.trajectory)
+        self._clipped = False  # a reference was clipped at the floor (the event is raised once)
+        self.d_obs = DRateObserver(self.p.d_observer_lag, self.p.d_observer_tau or 1.0)
+        self._v_prev: np.ndarray | None = None  # the last navigation command (for the d-rate observer)
         self.path = PlanarPath(path or PlanarPathParams())
         self.sup = Supervisor(self.L, bar_weight)
         self.forces_lp = LowPass(self.p.force_tau)
@@ -613,6 +716,9 @@ class FormationController:
         self._psi_prev = np.full(2, np.nan)  # last UAV yaw references (NaN: none yet)
         self._z_td0: float | None = None
         self._hold: dict | None = None
+        self.guard = lg.LandingGuard(self.L, self.geom.bar_length)
+        self._rp_last: dict | None = None  # the robots' path state at the last step with robots
+        self._guard_events: list[tuple[str, str]] = []
         self._zero8 = np.zeros(8)
         self._zero5 = np.zeros(5)
         self._zero4 = np.zeros(4)
@@ -634,6 +740,10 @@ class FormationController:
         self._field_a = tk._field_scales(self.field.a)
         self._expo_far = tk.potential_cutoff(self.field)
         # gains of the navigation law (_nav_core)
+        g = self.geom  # the UAV g.c. hangs h + attachment offset above the bar (nominal d)
+        hang = math.sqrt(max(g.cable_length**2 - 0.25 * (self.d_ref - g.bar_length) ** 2, 0.0)) + g.attach_offset
+        self._z_floor = floor_height(p.floor, hang)
+        self.rdv.p = p.rendezvous
         self._K = np.array([p.k_v, *p.k_d, *p.k_lz, *p.k_lx, *p.k_ly, *p.k_gamma2, *p.k_psi1, *p.k_psi2,
                             *self._d_band], dtype=np.float64)
         self._k_dm, self._k_gm = tuple(map(float, L.k_dm)), tuple(map(float, L.k_gammam))
@@ -643,13 +753,16 @@ class FormationController:
         keeping the state (stage, filters, references). The model geometry (``lam``, lengths),
         the trajectory and the potential exponent ``n`` are those of the start and must not
         change (the node only lets through fields that keep them)."""
-        self.p, self.L = params, landing
+        self.p, self.L = _law(params, landing)
+        landing = self.L
         self.sup.landing = landing
+        self.guard.L = landing
         self.forces_lp.tau = params.force_tau
         for r in (self.zm_rate, self.bar_yaw_rate, self.g1_rate):
             r.lp.tau = params.ff_tau
         self.swing_lp.tau = landing.swing_washout or 1.0
         self.sway_lp.tau = params.sway_washout or 1.0
+        self.d_obs.lag, self.d_obs.tau = self.p.d_observer_lag, self.p.d_observer_tau or 1.0
         self._derive()
 
     def command_landing(self, t: float) -> list[tuple[str, str]]:
@@ -734,14 +847,15 @@ class FormationController:
         return dict(rb=rb, xi_m=xi_m, xi_m_dot=xi_m_dot, s=s, s_dot=s_dot, theta=theta, theta_dot=theta_dot,
                     v_star=v_star, xi_star=D[0])
 
-    def _robot_cmd(self, rp: dict, gamma_ref: float, gamma_ref_dot: float):
+    def _robot_cmd(self, rp: dict, gamma_ref: float, gamma_ref_dot: float, dm_ref: float | None = None):
         L = self.L
         rb = rp["rb"]
+        dm_ref = self.geom.bar_length if dm_ref is None else dm_ref
         th = ns.robot_tanh(L.K_m2, rp["xi_star"], rp["xi_m"])
-        o = _robot_law(rb.J_dm, rb.J_gamma_m, rp["v_star"], th, rb.dm, self.geom.bar_length, gamma_ref, gamma_ref_dot,
+        o = _robot_law(rb.J_dm, rb.J_gamma_m, rp["v_star"], th, rb.dm, dm_ref, gamma_ref, gamma_ref_dot,
                        rb.gamma_m, L.K_m1, *self._k_dm, *self._k_gm, L.keep_order)
         (xs, ys), (xm, ym) = rp["xi_star"].tolist(), rp["xi_m"].tolist()
-        err = dict(xm=xs - xm, ym=ys - ym, dm=self.geom.bar_length - rb.dm, gammam=float(o[4]))
+        err = dict(xm=xs - xm, ym=ys - ym, dm=dm_ref - rb.dm, gammam=float(o[4]))
         return o[0:4], err
 
     def _path_gamma(self, rp: dict) -> float:
@@ -777,6 +891,8 @@ class FormationController:
         rho = p.rho(t - self.t0)
         robots = meas.qm is not None
         rp = self._robot_path(rb, xi_m_dot) if robots else None
+        if rp is not None:
+            self._rp_last = rp
         # supervisor
         events: list[tuple[str, str]] = []
         sx = SupervisorInputs(t=t, V=pot.V, robots=robots)
@@ -788,8 +904,18 @@ class FormationController:
             sx.contact_force = meas.contact_force
         prev_stage = self.sup.stage
         events += self.sup.update(sx)
+        D = None
+        if self.sup.stage == NAVIGATION:
+            D = self.traj.evaluate(t - self.t0)
+            why = self._trajectory_ended(t - self.t0, D)
+            if why:
+                events += self.sup.enter_rendezvous(t, why)
+                self._clip(D, NAVIGATION, t, events)  # a descending reference ends at the floor
+                self.rdv.start(D)
         stage = self.sup.stage
         bar_yaw_dot = self.bar_yaw_rate.update(bar_yaw, fdt)
+        if stage in (LANDING, TOUCHDOWN) and (prev_stage == NAVIGATION or self.guard.z_ref is None):
+            self.guard.start(t, float(xl[2]))
         if stage != prev_stage:
             self.zm_rate.reset()
             if stage == LANDING:
@@ -797,27 +923,48 @@ class FormationController:
             if stage == TOUCHDOWN:
                 self._z_td0 = None
         diag = dict(formation=f, bar=bar, potential=pot)
-        sway = self._sway(sway_gain, fdt) if stage in (NAVIGATION, LANDING, TOUCHDOWN) and sway_gain is not None else None
+        sway = (self._sway(sway_gain, fdt) if stage in (NAVIGATION, RENDEZVOUS, LANDING, TOUCHDOWN)
+                and sway_gain is not None else None)
         if sway is not None:
             diag["sway"] = sway
         vm = None
         rerr: dict = {}
-        if stage == NAVIGATION:
-            v, status, d2 = self._navigation(t, q, f, model, pot, xl, bar_yaw, f_fil, rho, fdt, sway)
+        if stage in (NAVIGATION, RENDEZVOUS):
+            D = self._reference(stage, D, rp, fdt, t, events)
+            v, status, d2 = self._navigation(t, q, f, model, pot, xl, bar_yaw, f_fil, rho, fdt, sway, D, meas.q_dot)
             diag.update(d2)
             if robots:
                 vm, rerr = self._robot_cmd(rp, self._path_gamma(rp), rp["theta_dot"])
-        elif stage in (LANDING, TOUCHDOWN):
-            v, status, d2 = self._landing(t, q, f, bar, xl, bar_yaw, bar_pitch, rp, stage, fdt, meas, sway)
+        elif stage in (LANDING, TOUCHDOWN) and (rp is not None or self._rp_last is not None):
+            lost = rp is None  # no robot states: the last known midpoint, held still (the guard goes around)
+            rpl = rp if rp is not None else dict(self._rp_last, xi_m_dot=np.zeros(2), theta_dot=0.0, s_dot=0.0)
+            v, status, d2 = self._landing(t, q, f, bar, xl, bar_yaw, bar_pitch, rpl, stage, fdt, meas, sway, lost)
             diag.update(d2)
+            events += self._guard_events
+            stage = self.sup.stage  # a go-around takes touchdown back to landing
             gdot = bar_yaw_dot if p.gamma2_dot_ff == "filtered" else 0.0
-            vm, rerr = self._robot_cmd(rp, bar_yaw, gdot)
-        elif stage == SETTLED:
-            v, status, d2 = self._settled(t, q, f, meas, rp)
+            if lost:
+                vm, rerr = None, {}
+            else:
+                vm, rerr = self._robot_cmd(rp, bar_yaw, gdot)
+        elif stage == SETTLED and rp is not None:
+            v, status, d2 = self._settled(t, q, f, meas, rp, fdt)
             diag.update(d2)
-            vm, rerr = self._robot_cmd(rp, self._path_gamma(rp), rp["theta_dot"])
-        else:  # pragma: no cover - idle/failsafe handled above
-            return self.hold_output(t, stage, q)
+            if L.settled_mode == "unload":
+                # the robots carry the bar in the formation they settled in: their distance and
+                # their line's offset from the path angle held (the bar rests across the two
+                # platforms; a change of either slides it on them)
+                rb = rp["rb"]
+                if "robots" not in self._hold:
+                    self._hold["robots"] = (tk.wrap_2pi(rb.gamma_m - self._path_gamma(rp)), rb.dm)
+                off, dm0 = self._hold["robots"]
+                vm, rerr = self._robot_cmd(rp, self._path_gamma(rp) + off, rp["theta_dot"], dm0)
+            else:
+                vm, rerr = self._robot_cmd(rp, self._path_gamma(rp), rp["theta_dot"])
+        else:  # idle/failsafe handled above; a landing or settled stage that never saw the robots
+            out = self.hold_output(t, stage, q)
+            out.events = events
+            return out
         status["errors"].update({k: float(x) for k, x in rerr.items()})
         status.update(
             stage=stage, V=pot.V, d=f.d, gamma1=f.gamma1, gamma2=f.gamma2, rho=rho,
@@ -846,21 +993,72 @@ class FormationController:
         x0, x1, x2, x3, x4, ep0, ep1, _, ea0, ea1, _ = xs
         return np.array([x0 * ep0 + x1 * ea0, x0 * ep1 + x1 * ea1, x2, x3, x4])
 
-    def _navigation(self, t, q, f, model, pot, xl, bar_yaw, f_fil, rho, dt, sway=None):
-        """Navigation law (19) (:func:`_nav_core`) at t (s) with the measured bar centre xl and yaw;
-        model = (J, X) of :func:`_model` (f and the bar model are views of them)."""
+    def _trajectory_ended(self, t: float, D: np.ndarray) -> str:
+        """Why the navigation trajectory has ended at mission time t (s) with its reference D (4, 3) — its
+        end, the mission time, or a descending reference at the floor — or "" (go on)."""
+        r = self.p.rendezvous
+        if not r.enabled:
+            return ""
+        if t >= self._t_end:
+            return f"trajectory end {self._t_end:.3f} s"
+        if r.mission_time is not None and t >= r.mission_time:
+            return f"mission time {r.mission_time:.3f} s"
+        if D[0, 2] < self._z_floor and D[1, 2] < 0.0:
+            return f"the descending reference reached the floor z = {self._z_floor:.3f} m"
+        return ""
+
+    def _reference(self, stage: str, D, rp, dt: float, t: float, events: list) -> np.ndarray:
+        """Bar reference D (4, 3) of the navigation law: the trajectory's (navigation, D given) or
+        the rendezvous reference (goal: the robots' midpoint at h_r + H, their velocity fed
+        forward), clipped at the floor (the first clip raises a ``reference_clipped`` event)."""
+        if stage == RENDEZVOUS:
+            goal, goal_dot = (rp["xi_m"], rp["xi_m_dot"]) if rp is not None else (None, None)
+            D = self.rdv.update(dt, goal, goal_dot, self.L.h_r + self.p.rendezvous.height)
+        elif D is None:
+            D = self.traj.evaluate(t - self.t0)
+        self._clip(D, stage, t, events)
+        return D
+
+    def _clip(self, D: np.ndarray, stage: str, t: float, events: list) -> None:
+        """Clip the bar reference D (4, 3) at the floor in place; the first clip of the run
+        appends a ``reference_clipped`` event to ``events``."""
+        z = float(D[0, 2])
+        if floor_clip(D, self._z_floor) and not self._clipped:
+            self._clipped = True
+            events.append(("reference_clipped", f"{stage} bar reference z = {z:.3f} m clipped at the floor "
+                           f"{self._z_floor:.3f} m at t={t:.3f} s (controller.floor; reported once)"))
+
+    def _d_feedforward(self, f, q_dot, dt: float) -> float:
+        """k_c (d_ref − d) − δ̂ (m/s) added to the d row: the pull to the band's centre
+        (``controller.d_centering``) and the disturbance feed-forward (``controller.d_observer_tau``,
+        :mod:`barlift.controller.disturbance`) from the measured UAV velocities q_dot (8,) and
+        the last navigation command (0 when off or without measured velocities)."""
+        ff = self.p.d_centering * (self.d_ref - f.d)
+        if self.p.d_observer_tau <= 0.0 or q_dot is None:
+            return ff
+        J_d = f.J_d
+        cmd = float(J_d @ self._v_prev) if self._v_prev is not None else float(J_d @ q_dot)
+        return ff - self.d_obs.update(dt, float(J_d @ np.asarray(q_dot, float)), cmd)
+
+    def _navigation(self, t, q, f, model, pot, xl, bar_yaw, f_fil, rho, dt, sway=None, D=None, q_dot=None):
+        """Navigation law (19) (:func:`_nav_core`) at t (s) with the measured bar centre xl and yaw,
+        tracking the bar reference D (4, 3) (default: the trajectory at t); model = (J, X) of
+        :func:`_model` (f and the bar model are views of them); q_dot (8,) the measured UAV
+        velocities (the d-rate disturbance feed-forward, :meth:`_d_feedforward`)."""
         p = self.p
         if f_fil is not None:
             g1_t = ns.weight_error(float(f_fil[0]), float(f_fil[1]), rho, p.k_gamma1[0], p.k_gamma1[1])
         else:
             g1_t = 0.0
         g1_dot_star = self.g1_rate.update(f.gamma1 + g1_t, dt) if p.gamma1_dot_ff == "filtered" else 0.0
-        D = self.traj.evaluate(t - self.t0)
+        if D is None:
+            D = self.traj.evaluate(t - self.t0)
         paper = p.projector == "paper"
+        d_ff = self._d_feedforward(f, q_dot, dt)
         J, b, contrib, vk, out = _nav_core(
             D, math.hypot(D[1, 0], D[1, 1]), self._vhat, self._psi_prev, 0.5 * self.d_ref, q, xl, bar_yaw, f.d,
             *model, pot.J_V, pot.V, pot.A_V, g1_t, g1_dot_star, self._zero5 if sway is None else sway,
-            sway is not None, self._K, p.d_band == "constraint", paper)
+            sway is not None, self._K, p.d_band == "constraint", paper, d_ff)
         o = out.tolist()
         r1 = int(o[28])
         r2, r3 = r1 + 3, r1 + 6
@@ -875,7 +1073,8 @@ class FormationController:
             reference_velocity=D[1].tolist(),
             uav_reference=[o[22:25], o[25:28]],
         )
-        return res.v, status, dict(tasks=tasks, nav=res, psi_ref=o[18:20], gamma2_ref=o[16])
+        self._v_prev = np.array(res.v, float)
+        return res.v, status, dict(tasks=tasks, nav=res, psi_ref=o[18:20], gamma2_ref=o[16], d_feedforward=d_ff)
 
     def _swing_damping(self, f, bar, meas: Measurement, dt: float) -> np.ndarray:
         """Anti-sway term (2,) m/s of the landing x-y rows: c·h·(sin α + τ_s cos α·α̇)·e⊥, with
@@ -891,13 +1090,39 @@ class FormationController:
             sw = sw - self.swing_lp.update(sw, dt)
         return sw
 
-    def _landing(self, t, q, f, bar, xl, bar_yaw, bar_pitch, rp, stage, dt, meas, sway=None):
+    def _guard(self, t, xl, bar_yaw, bar, meas, rp, z_m, lost, dt) -> lg.GuardOutput:
+        """The landing guard's step (:mod:`barlift.controller.landing`) for the paper's z_m (m);
+        its events go to ``self._guard_events``, a go-around takes touchdown back to landing."""
+        rb = rp["rb"]
+        x = lg.GuardInputs(
+            t=t, bar_center=xl.tolist(), bar_yaw=bar_yaw, h_pend=bar.h, alpha=float(meas.alpha),
+            alpha_dot=float(meas.alpha_dot), z_m=z_m, robots_mid=None if lost else rp["xi_m"].tolist(),
+            robots_yaw=None if lost else rb.gamma_m, robots_vel=None if lost or meas.qm_dot is None else
+            meas.qm_dot.tolist(), bar_end_velocities=None if meas.bar_end_velocities is None else
+            meas.bar_end_velocities.tolist(), contact=bool(meas.contact is not None and any(meas.contact)),
+            robots_age=float(meas.qm_age), bar_ends=None if meas.bar_ends is None else meas.bar_ends.tolist(),
+            robots=None if lost or meas.qm is None else meas.qm.tolist())
+        go = self.guard.update(x, dt)
+        self._guard_events = go.events
+        if go.phase in (lg.GO_AROUND, lg.HOLD) and self.sup.stage == TOUCHDOWN:
+            self.sup.go_around(t)
+            self._z_td0 = None
+        return go
+
+    def _landing(self, t, q, f, bar, xl, bar_yaw, bar_pitch, rp, stage, dt, meas, sway=None, lost=False):
         p, L = self.p, self.L
         (xmx, xmy), (xmdx, xmdy) = rp["xi_m"].tolist(), rp["xi_m_dot"].tolist()
         d_r = rp["d_r"]
         xlx, xly, zl = xl.tolist()
         z_m = max(L.h_r + (zl - L.h_r) / (1.0 + d_r), L.h_r, zl - 1.0)
-        z_m_dot = self.zm_rate.update(z_m, dt) if p.zm_dot_ff == "filtered" else 0.0
+        self._guard_events = []
+        go = None
+        if L.funnel:  # the funnel's rate-bounded reference replaces z_m (and its derivative)
+            go = self._guard(t, xl, bar_yaw, bar, meas, rp, z_m, lost, dt)
+            stage = self.sup.stage
+            z_m, z_m_dot = go.z_ref, go.z_ref_dot
+        else:
+            z_m_dot = self.zm_rate.update(z_m, dt) if p.zm_dot_ff == "filtered" else 0.0
         if stage == TOUCHDOWN:
             if self._z_td0 is None:
                 self._z_td0 = z_m
@@ -908,6 +1133,8 @@ class FormationController:
                 z_ref_dot = -L.ramp_rate
             else:
                 z_ref, z_ref_dot = floor, 0.0
+            if go is not None:
+                self.guard.z_ref = z_ref  # a go-around climbs from the pressed reference
         else:
             z_ref, z_ref_dot = z_m, z_m_dot
         theta, theta_dot = rp["theta"], rp["theta_dot"]
@@ -943,27 +1170,79 @@ class FormationController:
             reference=ref,
             reference_velocity=[xmdx, xmdy, float(z_ref_dot)],
         )
-        return v, status, dict(J_landing=J, b_landing=b, z_m=z_m, d_r=d_r, swing_damping=sw)
+        d2 = dict(J_landing=J, b_landing=b, z_m=z_m, d_r=d_r, swing_damping=sw)
+        if go is not None:
+            d2["guard"] = go
+        return v, status, d2
 
-    def _settled(self, t, q, f, meas, rp):
-        """Settled: UAVs hold their height and follow the robots' midpoint in x-y (slack cables)."""
+    def _unload(self, q, f, meas, dt) -> tuple[float, float, float, float]:
+        """Settled heights of ``landing.settled_mode = "unload"``: (z_mid*, γ1*, ż_mid*, γ̇1*).
+
+        Each UAV's height reference z_i* starts at its height at settling and descends at
+        ``unload_rate`` while the cable force ‖F_i‖ (low-passed, τ = 0.3 s: the ≈ 20 rad/s
+        bounce of the stiff cable out) exceeds f_t = ``unload_fraction``·m_B g, and on to
+        ``unload_depth`` below the height z_s,i where the cable last went below f_t; never below
+        h_r + a + ℓC/2 (a the attachment offset). Derivation: a cable hanging from a UAV a
+        horizontal distance δ from its bar end is taut when √(H² + δ²) ≥ ℓC (H the height above
+        the end); near the hang (δ ≈ (d − ℓB)/2 = 1 m, H ≈ 3.87 m) 0.1 m more δ stretches it by
+        2.6 cm, ≈ 26 N on the 1000 N/m cable (40 links of 40 kN/m): the few centimetres by which
+        the robots' motion and the UAVs' tracking move the UAVs reload a cable that is just
+        slack. Lowered by Δ, the cable stays slack for δ up to √(ℓC² − (H − Δ)²): 1.8 m for
+        Δ = 0.3 m. Holding the height instead (``"hold"``) let bar end 2 fall to 15–17 N
+        (< 40 % of the weight) within 3 s of settling in the paper run while its cable took
+        ≈ 8 N back. z_mid* = (z1* + z2*)/2, γ1* = asin((z2* − z1*)/d)."""
+        L = self.L
+        h = self._hold
+        if "z1" not in h:
+            h.update(z1=float(q[2]), z2=float(q[6]), f=None, slack=[None, None])
+        fm = np.zeros(2) if meas.forces is None else np.asarray(meas.forces, float)
+        a = 1.0 - math.exp(-dt / 0.3) if dt > 0.0 else 1.0
+        h["f"] = fm.copy() if h["f"] is None else h["f"] + a * (fm - h["f"])
+        ft = L.unload_fraction * self.sup.bar_weight
+        zmin = L.h_r + self.geom.attach_offset + 0.5 * self.geom.cable_length
+        rates = []
+        for i, key in ((0, "z1"), (1, "z2")):
+            z_i = float(q[2 + 4 * i])
+            if float(h["f"][i]) <= ft:
+                zs = h["slack"][i]
+                h["slack"][i] = z_i if zs is None else min(zs, z_i)
+                down = h[key] > h["slack"][i] - L.unload_depth
+            else:
+                down = True
+            z = max(h[key] - L.unload_rate * dt, min(zmin, h[key])) if down else h[key]
+            rates.append((z - h[key]) / dt if dt > 0.0 else 0.0)
+            h[key] = z
+        d = max(f.d, 1e-6)
+        zmid = 0.5 * (h["z1"] + h["z2"])
+        g1 = math.asin(max(-1.0, min(1.0, (h["z2"] - h["z1"]) / d)))
+        g1_dot = (rates[1] - rates[0]) / (d * max(math.cos(g1), 1e-6))
+        return zmid, g1, 0.5 * (rates[0] + rates[1]), g1_dot
+
+    def _settled(self, t, q, f, meas, rp, dt=0.0):
+        """Settled: UAVs follow the robots' midpoint in x-y and unload their cables
+        (:meth:`_unload`; ``settled_mode = "hold"``: hold their height at settling)."""
         p, L = self.p, self.L
         mid = 0.5 * (q[0:3] + q[4:7])
         if self._hold is None:
             self._hold = dict(z=float(mid[2]), gamma1=f.gamma1)
+        zs, g1s, zs_dot, g1s_dot = self._hold["z"], self._hold["gamma1"], 0.0, 0.0
+        if L.settled_mode == "unload":
+            zs, g1s, zs_dot, g1s_dot = self._unload(q, f, meas, dt)
         rb = rp["rb"]
         xi_m, xi_m_dot = rp["xi_m"], rp["xi_m_dot"]
         theta, theta_dot = rp["theta"], rp["theta_dot"]
         gm_dot = float(rb.J_gamma_m @ meas.qm_dot) if meas.qm_dot is not None else 0.0
         d_t = ns.d_band_error(f.d, *self._d_band)
-        e = np.array([xi_m[0] - mid[0], xi_m[1] - mid[1], self._hold["z"] - mid[2]])
+        if L.settled_mode == "unload":  # a rigid formation over the robots: d held at settling
+            d_t = self._hold.setdefault("d", f.d) - f.d
+        e = np.array([xi_m[0] - mid[0], xi_m[1] - mid[1], zs - mid[2]])
         g_t = tk.wrap_2pi(rb.gamma_m - f.gamma2) if L.keep_order else tk.wrap_pi(rb.gamma_m - f.gamma2)
         psi_t = [tk.wrap_2pi(theta - q[3]), tk.wrap_2pi(theta - q[7])]
         J = _stack_tasks(0, self._zero8, f.J_d, f.J_gamma1, f.J_gamma2, self._J_mid)
         b = np.array([
             p.k_d[0] * math.tanh(p.k_d[1] * d_t),
-            L.k_gamma1[0] * math.tanh(L.k_gamma1[1] * (self._hold["gamma1"] - f.gamma1)),
-            p.k_lz[0] * math.tanh(p.k_lz[1] * e[2]),
+            g1s_dot + L.k_gamma1[0] * math.tanh(L.k_gamma1[1] * (g1s - f.gamma1)),
+            zs_dot + p.k_lz[0] * math.tanh(p.k_lz[1] * e[2]),
             xi_m_dot[0] + p.k_lx[0] * math.tanh(p.k_lx[1] * e[0]),
             xi_m_dot[1] + p.k_ly[0] * math.tanh(p.k_ly[1] * e[1]),
             gm_dot + p.k_gamma2[0] * math.tanh(p.k_gamma2[1] * g_t),

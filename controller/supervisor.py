@@ -2,7 +2,10 @@
 
 Stages and transitions:
 
-- ``navigation`` → ``landing`` when the robots are present, the bar g.c. is closer than
+- ``navigation`` → ``rendezvous`` when the navigation trajectory has ended (its end, the mission
+  time or the floor; decided by the controller, :meth:`Supervisor.enter_rendezvous`,
+  :mod:`barlift.controller.rendezvous`): the formation flies to the robots.
+- ``navigation`` or ``rendezvous`` → ``landing`` when the robots are present, the bar g.c. is closer than
   ``landing.switch_distance`` (10 m) to the landing point, d_r = ‖ξ_ℓ − [ξ_m; h_r]‖ < 10 m, and no
   obstacle is near (V = 0) — the paper's condition (switch at 134.1 s).
 - ``landing`` → ``touchdown`` when the measured bar centre is less than
@@ -14,12 +17,17 @@ Stages and transitions:
   robots, each carrying at least ``settle_fraction`` (40 %) of the bar weight, for
   ``settle_time`` (1 s) without a break; the settled time is the start of that second. Then the
   robots go on along their path carrying the bar and the UAVs hold their height and follow
-  the robots' midpoint in x-y with slack cables.
+  the robots' midpoint in x-y and unload their cables (``landing.settled_mode``).
+- ``settled``: the settle must hold to the end of the run. A contact below the share for
+  ``settle_break_time`` (0.1 s) raises ``settle_lost`` (once); the stage stays ``settled`` and
+  the run's outcome is ``incomplete`` (:func:`barlift.deploy.outcome.decide`).
+- ``touchdown`` → ``landing`` on a go-around of the landing guard
+  (:mod:`barlift.controller.landing`, :meth:`Supervisor.go_around`).
 - any stage → ``failsafe`` (latched: hold position / hover, zero velocity commands) on stale
   inputs or a lost node (decided by the node, see :meth:`Supervisor.enter_failsafe`).
 
 Every transition returns an event ``(kind, detail)``: ``stage_switch``, ``touchdown``,
-``settled``, ``failsafe``.
+``settled``, ``settle_lost``, ``failsafe``.
 """
 
 from __future__ import annotations
@@ -28,6 +36,7 @@ import math
 from dataclasses import dataclass, field
 
 NAVIGATION = "navigation"
+RENDEZVOUS = "rendezvous"
 LANDING = "landing"
 TOUCHDOWN = "touchdown"
 SETTLED = "settled"
@@ -68,6 +77,8 @@ class Supervisor:
     t_settled: float | None = None
     t_failsafe: float | None = None
     contact_since: float | None = None
+    broken_since: float | None = None
+    t_settle_lost: float | None = None
     previous_stage: str = NAVIGATION
     history: list[tuple[float, str]] = field(default_factory=list)
 
@@ -86,14 +97,30 @@ class Supervisor:
         self.t_failsafe = t
         return [("failsafe", f"{reason} (from {prev} at t={t:.3f} s)")]
 
-    def command_landing(self, t: float) -> list[tuple[str, str]]:
-        """Switch navigation -> landing now, whatever d_r and V (a live ``land`` command).
-        Returns the event, or nothing when not in navigation."""
+    def enter_rendezvous(self, t: float, reason: str) -> list[tuple[str, str]]:
+        """navigation -> rendezvous now (the trajectory ended: ``reason``). Returns the event, or
+        nothing when not in navigation."""
         if self.stage != NAVIGATION:
             return []
+        self._go(t, RENDEZVOUS)
+        return [("stage_switch", f"navigation -> rendezvous at t={t:.3f} s ({reason})")]
+
+    def command_landing(self, t: float) -> list[tuple[str, str]]:
+        """Switch navigation (or rendezvous) -> landing now, whatever d_r and V (a live ``land``
+        command). Returns the event, or nothing when not in navigation or rendezvous."""
+        if self.stage not in (NAVIGATION, RENDEZVOUS):
+            return []
+        prev = self.stage
         self._go(t, LANDING)
         self.t_switch = t
-        return [("stage_switch", f"navigation -> landing at t={t:.3f} s (commanded)")]
+        return [("stage_switch", f"{prev} -> landing at t={t:.3f} s (commanded)")]
+
+    def go_around(self, t: float) -> None:
+        """Back from ``touchdown`` to ``landing`` (a go-around of the landing guard); no event
+        here (the guard raises ``go_around``)."""
+        if self.stage == TOUCHDOWN:
+            self._go(t, LANDING)
+        self.contact_since = None
 
     def _contact_ok(self, x: SupervisorInputs) -> bool:
         if x.contact is None or x.contact_force is None:
@@ -106,11 +133,12 @@ class Supervisor:
         L = self.landing
         ev: list[tuple[str, str]] = []
         t = x.t
-        if self.stage == NAVIGATION:
+        if self.stage in (NAVIGATION, RENDEZVOUS):
             if x.robots and x.d_r < L.switch_distance and (x.V == 0.0 or not L.require_clear):
+                prev = self.stage
                 self._go(t, LANDING)
                 self.t_switch = t
-                ev.append(("stage_switch", f"navigation -> landing at t={t:.3f} s (d_r={x.d_r:.3f} m, V={x.V:.3g})"))
+                ev.append(("stage_switch", f"{prev} -> landing at t={t:.3f} s (d_r={x.d_r:.3f} m, V={x.V:.3g})"))
         if self.stage == LANDING:
             if x.bar_height < L.touchdown_height and x.bar_xy_error < L.touchdown_xy:
                 self._go(t, TOUCHDOWN)
@@ -140,4 +168,17 @@ class Supervisor:
                     )
             else:
                 self.contact_since = None
+        elif self.stage == SETTLED and self.t_settle_lost is None:
+            if self._contact_ok(x):
+                self.broken_since = None
+            else:
+                if self.broken_since is None:
+                    self.broken_since = t
+                if t - self.broken_since >= getattr(L, "settle_break_time", 0.1) - 1e-9:
+                    self.t_settle_lost = self.broken_since
+                    f = x.contact_force or (math.nan, math.nan)
+                    c = x.contact or (False, False)
+                    ev.append(("settle_lost", f"the settle broke at t={self.broken_since:.3f} s (settled at "
+                                              f"{self.t_settled:.3f} s): contact {c[0]}, {c[1]}, forces {f[0]:.1f} N, "
+                                              f"{f[1]:.1f} N < {L.settle_fraction * self.bar_weight:.1f} N"))
         return ev
