@@ -228,6 +228,10 @@ class ControllerParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True)
     # failsafe
     stale_timeout: Annotated[float, Meta(gt=0.0, description="realtime: input older than this (s) -> failsafe")] = 0.25
     startup_grace: Annotated[float, Meta(ge=0.0, description="no stale-input failsafe before this sim time, s")] = 1.0
+    #: pre-flight gate (controller/preflight.py): with vehicles flown through flight-controller
+    #: links the mission starts once every link reports ready, within this bounded wait
+    preflight_timeout: Annotated[float, Meta(gt=0.0, description="realtime: longest wait for every vehicle link to be ready, s")] = 300.0
+    preflight: Annotated[Literal["auto", "off"], Meta(description="auto: gate the mission on the links' readiness; off: start at t = 0")] = "auto"
     trajectory: BarTrajectoryParams = msgspec.field(default_factory=BarTrajectoryParams)
     #: after the trajectory's end: fly to the robots (barlift.controller.rendezvous)
     rendezvous: RendezvousParams = msgspec.field(default_factory=RendezvousParams)
@@ -690,6 +694,9 @@ class FormationController:
         self.p, self.L = _law(params or ControllerParams(), landing or LandingParams())
         self.geom = geometry or tk.Geometry(lam=self.p.lam)
         self.traj = BarTrajectory(self.p.trajectory)
+        #: mission start (run time, s): the trajectory and the weight schedule run on t − t0
+        #: (0; the pre-flight gate of vehicles flown through links sets it, controller/preflight.py)
+        self.t0 = 0.0
         self.rdv = RendezvousReference(self.p.rendezvous)
         self._t_end = trajectory_end(self.p.trajectory)
         self._clipped = False  # a reference was clipped at the floor (the event is raised once)
@@ -785,7 +792,7 @@ class FormationController:
         f_raw = [0.0, 0.0]
         f_fil = [0.0, 0.0] if self.forces_lp.y is None else [float(x) for x in self.forces_lp.y]
         status = dict(
-            stage=stage, V=0.0, errors=_errors(), d=d, gamma1=g1, gamma2=g2, rho=self.p.rho(t),
+            stage=stage, V=0.0, errors=_errors(), d=d, gamma1=g1, gamma2=g2, rho=self.p.rho(t - self.t0),
             force_raw=f_raw, force_filtered=f_fil, reference=[0.0, 0.0, 0.0],
         )
         return Output(np.zeros(8), np.zeros(4), status)
@@ -794,7 +801,7 @@ class FormationController:
     def _nav_refs(self, t: float):
         """Navigation references at t (s): (D (4, 3) of ξ_ℓ*(t), [ξ1*, ξ2*] (lists, m), γ2*, γ̇2*,
         [ψ1*, ψ2*], [ψ̇1*, ψ̇2*]) (:func:`_uav_refs`)."""
-        D = self.traj.evaluate(t)
+        D = self.traj.evaluate(t - self.t0)
         o = _uav_refs(D, math.hypot(D[1, 0], D[1, 1]), self._vhat, self._psi_prev, 0.5 * self.d_ref).tolist()
         return D, [o[6:9], o[9:12]], o[0], o[1], o[2:4], o[4:6]
 
@@ -881,7 +888,7 @@ class FormationController:
         else:
             f_raw = np.zeros(2)
             f_fil = None
-        rho = p.rho(t)
+        rho = p.rho(t - self.t0)
         robots = meas.qm is not None
         rp = self._robot_path(rb, xi_m_dot) if robots else None
         if rp is not None:
@@ -899,8 +906,8 @@ class FormationController:
         events += self.sup.update(sx)
         D = None
         if self.sup.stage == NAVIGATION:
-            D = self.traj.evaluate(t)
-            why = self._trajectory_ended(t, D)
+            D = self.traj.evaluate(t - self.t0)
+            why = self._trajectory_ended(t - self.t0, D)
             if why:
                 events += self.sup.enter_rendezvous(t, why)
                 self._clip(D, NAVIGATION, t, events)  # a descending reference ends at the floor
@@ -987,7 +994,7 @@ class FormationController:
         return np.array([x0 * ep0 + x1 * ea0, x0 * ep1 + x1 * ea1, x2, x3, x4])
 
     def _trajectory_ended(self, t: float, D: np.ndarray) -> str:
-        """Why the navigation trajectory has ended at t (s) with its reference D (4, 3) — its
+        """Why the navigation trajectory has ended at mission time t (s) with its reference D (4, 3) — its
         end, the mission time, or a descending reference at the floor — or "" (go on)."""
         r = self.p.rendezvous
         if not r.enabled:
@@ -1008,7 +1015,7 @@ class FormationController:
             goal, goal_dot = (rp["xi_m"], rp["xi_m_dot"]) if rp is not None else (None, None)
             D = self.rdv.update(dt, goal, goal_dot, self.L.h_r + self.p.rendezvous.height)
         elif D is None:
-            D = self.traj.evaluate(t)
+            D = self.traj.evaluate(t - self.t0)
         self._clip(D, stage, t, events)
         return D
 
@@ -1045,7 +1052,7 @@ class FormationController:
             g1_t = 0.0
         g1_dot_star = self.g1_rate.update(f.gamma1 + g1_t, dt) if p.gamma1_dot_ff == "filtered" else 0.0
         if D is None:
-            D = self.traj.evaluate(t)
+            D = self.traj.evaluate(t - self.t0)
         paper = p.projector == "paper"
         d_ff = self._d_feedforward(f, q_dot, dt)
         J, b, contrib, vk, out = _nav_core(

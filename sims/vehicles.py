@@ -63,3 +63,33 @@ def make_vehicle(uav_section: Any, env_section: Any, f_ext=None):
 
         return Kinematic(None, **kw)
     raise ValueError(f"uav model {model!r}: expected 'xcell', 'quad' or 'kinematic'")
+
+
+#: node kinds that fly a UAV through an external autopilot (the flight-controller link)
+LINK_KINDS = ("mavlink-autopilot",)
+
+
+def link_vehicles(scenario) -> list[int]:
+    """UAV indices flown through a flight-controller link: the ``params.index`` of every enabled
+    node of a kind in :data:`LINK_KINDS` (sorted). Their mission waits for the links' readiness
+    (the controller's pre-flight gate, :mod:`barlift.controller.preflight`)."""
+    out = set()
+    for decl in (getattr(scenario, "nodes", None) or {}).values():
+        if decl.enabled and decl.kind in LINK_KINDS and isinstance(decl.params.get("index"), int):
+            out.add(int(decl.params["index"]))
+    return sorted(out)
+
+
+def mission_gated(scenario) -> list[int]:
+    """The vehicles whose links gate the mission start (:func:`link_vehicles`) when the
+    scenario's controller is the formation controller (an enabled node of kind ``formation``,
+    or ``controller`` with ``[controller] kind = "formation"``), which holds the gate; none
+    with ``[controller] preflight = "off"`` or another controller (the mission starts at t = 0)."""
+    cp = getattr(scenario, "controller", None)
+    ckind = getattr(cp, "kind", "formation")
+    if getattr(cp, "preflight", "auto") == "off":
+        return []
+    nodes = (getattr(scenario, "nodes", None) or {}).values()
+    if not any(d.enabled and (d.kind == "formation" or (d.kind == "controller" and ckind == "formation")) for d in nodes):
+        return []
+    return link_vehicles(scenario)
