@@ -77,6 +77,7 @@ import numpy as np
 
 from barlift.bridges.report import METRIC_ALIASES, is_metric_name
 
+from . import campaign_derive as derive
 from . import scenario as scn
 from .build import make_plan
 
@@ -85,7 +86,7 @@ class CampaignError(ValueError):
     """A campaign was refused; the message names the key path, distribution or variant."""
 
 
-TOP_KEYS = {"base", "samples", "seed", "description", "wall_time_limit", "set", "vary", "success"}
+TOP_KEYS = {"base", "samples", "seed", "description", "wall_time_limit", "set", "vary", "derive", "success", "extends"}
 DISTRIBUTIONS = ("choice", "uniform", "loguniform", "normal", "int", "grid", "scale", "wind")
 #: short criterion names -> report metric
 ALIASES = METRIC_ALIASES
@@ -311,6 +312,93 @@ def column_value(drawn):
     return {"": drawn}
 
 
+_GROUP_NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_\-]*$")
+
+
+def _is_dist(v) -> bool:
+    return isinstance(v, dict) and len([k for k in v if k in DISTRIBUTIONS]) == 1
+
+
+@dataclass
+class Cases:
+    """A ``[vary]`` entry ``NAME = { cases = { CASE = { "key.path" = value or DIST, ... }, ... },
+    weights = { CASE = w, ... } }``: one case drawn per variant (equal weights by default), then
+    its entries applied in order — a plain value is set, a distribution (not a grid) is drawn.
+    NAME is a label (the results column holding the case's name), not a key path."""
+
+    name: str
+    spec: object
+    cases: dict[str, list[tuple[str, object]]] = field(default_factory=dict)
+    weights: list[float] | None = None
+
+    def __post_init__(self):
+        name, s = self.name, self.spec
+        if not _GROUP_NAME.match(name):
+            raise CampaignError(f"invalid cases entry {name!r}: its key is a label (letters, digits, '_', '-'), "
+                                "not a key path")
+        extra = set(s) - {"cases", "weights"}
+        if extra:
+            raise CampaignError(f"invalid cases entry {name!r}: unknown key(s) {sorted(extra)} beside 'cases'")
+        cs = s["cases"]
+        if not isinstance(cs, dict) or not cs or not all(isinstance(v, dict) for v in cs.values()):
+            raise CampaignError(f"invalid cases entry {name!r}: cases expects a table of named cases, each a table "
+                                f"of key path = value or distribution, got {cs!r}")
+        for case, entries in cs.items():
+            out = []
+            for path, v in entries.items():
+                parse_path(path)
+                label = f"{name}.{case}: {path}"
+                if _is_dist(v):
+                    if "cases" in v:
+                        raise CampaignError(f"invalid cases entry {label!r}: cases do not nest")
+                    d = Dist(label, v)
+                    if d.kind == "grid":
+                        raise CampaignError(f"invalid cases entry {label!r}: a case takes a value or a random "
+                                            "distribution, not a grid")
+                    out.append((path, d))
+                else:
+                    out.append((path, ("value", copy.deepcopy(v))))
+            self.cases[case] = out
+        if "weights" in s:
+            w = s["weights"]
+            if (not isinstance(w, dict) or set(w) != set(cs) or any(not isinstance(x, int | float) or isinstance(x, bool)
+                                                                    or x < 0 for x in w.values())
+                    or sum(w.values()) <= 0):
+                raise CampaignError(f"invalid cases entry {name!r}: weights expects {{ CASE = w }} for each of "
+                                    f"{sorted(cs)}, non-negative with a positive sum, got {w!r}")
+            self.weights = [float(w[c]) for c in cs]
+
+    def check(self, doc) -> None:
+        """Every case's key paths name something in ``doc`` (each case applied to a copy of it)."""
+        rng = np.random.Generator(np.random.PCG64(0))
+        for case in self.cases:
+            self.apply(copy.deepcopy(doc), case, rng)
+
+    def draw_case(self, rng: np.random.Generator) -> str:
+        names = list(self.cases)
+        p = None if self.weights is None else np.asarray(self.weights) / sum(self.weights)
+        return names[int(rng.choice(len(names), p=p))]
+
+    def apply(self, vdoc, case: str, rng: np.random.Generator) -> dict:
+        """Apply ``case`` to ``vdoc`` (in place, drawing with ``rng``); return its columns."""
+        values: dict = {self.name: case}
+        for path, d in self.cases[case]:
+            try:
+                targets = expand(vdoc, path)
+            except CampaignError as e:
+                raise CampaignError(f"cases {self.name!r}, case {case!r}: {e}") from None
+            if isinstance(d, tuple):
+                for parts in targets:
+                    _set(vdoc, parts, d[1])
+                continue
+            drawn = d.draw(rng)
+            for parts in targets:
+                _set(vdoc, parts, apply_value(_get(vdoc, parts), drawn))
+            for suffix, cv in column_value(drawn).items():
+                values[path + suffix] = cv
+        return values
+
+
 # ---------------------------------------------------------------------------------------------
 # success criteria
 @dataclass
@@ -409,15 +497,35 @@ def resolve_path(spec: str) -> Path:
     raise CampaignError(f"campaign {spec!r} not found: not a file, and not one of the bundled {sorted(bundled)}")
 
 
-def load(spec: str) -> Campaign:
-    """Read, check and resolve a campaign (a file or a bundled name). Raises
-    :class:`CampaignError` (or :class:`~barlift.deploy.scenario.ScenarioError` for the base)."""
+def load(spec: str, samples: int | None = None) -> Campaign:
+    """Read, check and resolve a campaign (a file or a bundled name); ``samples`` overrides the
+    file's (``barlift campaign --samples N``: the first N draws of each grid point, the same
+    variants as the file's first N). Raises :class:`CampaignError` (or
+    :class:`~barlift.deploy.scenario.ScenarioError` for the base)."""
     path = resolve_path(spec)
+    raw = _read(path, 0)
+    if samples is not None:
+        raw["samples"] = samples
+    return from_dict(raw, base_dir=path.parent, name=path.stem)
+
+
+def _read(path: Path, depth: int) -> dict:
+    """A campaign file's table; ``extends = "OTHER"`` (a bundled campaign or a path relative to
+    the file) is read first and this file's tables are merged on top (arrays replaced)."""
     try:
         raw = tomllib.loads(path.read_text())
     except tomllib.TOMLDecodeError as e:
         raise CampaignError(f"campaign {str(path)!r} is not valid TOML: {e}") from None
-    return from_dict(raw, base_dir=path.parent, name=path.stem)
+    parent = raw.pop("extends", None)
+    if parent is None:
+        return raw
+    if not isinstance(parent, str) or not parent or depth > 8:
+        raise CampaignError(f"invalid value for 'extends' in {str(path)!r}: expected the name or path of another "
+                            "campaign (and no loop)")
+    cand = path.parent / parent
+    ppath = cand if cand.is_file() else (cand.with_suffix(".toml") if cand.with_suffix(".toml").is_file()
+                                         else resolve_path(parent))
+    return scn.merge(_read(ppath, depth + 1), raw)
 
 
 def _int(raw, key, default, lo):
@@ -440,12 +548,17 @@ def from_dict(raw: dict, base_dir: Path | None = None, name: str = "campaign") -
     if not isinstance(wall, int | float) or isinstance(wall, bool) or wall <= 0:
         raise CampaignError(f"invalid value for 'wall_time_limit': expected seconds > 0, got {wall!r}")
     desc = raw.get("description", "")
-    for key in ("set", "vary", "success"):
+    for key in ("set", "vary", "derive", "success"):
         if not isinstance(raw.get(key, {}), dict):
             raise CampaignError(f"invalid value for {key!r}: expected a table")
     fixed, vary_raw, success_raw = raw.get("set", {}), raw.get("vary", {}), raw.get("success", {})
     success = [parse_criterion(k, v) for k, v in success_raw.items()]
-    vary = {k: Dist(k, v) for k, v in vary_raw.items()}
+    vary: dict[str, Dist | Cases] = {k: (Cases(k, v) if isinstance(v, dict) and "cases" in v else Dist(k, v))
+                                     for k, v in vary_raw.items()}
+    try:
+        derived = [(k, *derive.parse(k, v)) for k, v in raw.get("derive", {}).items()]
+    except derive.DeriveError as e:
+        raise CampaignError(str(e)) from None
 
     # the base scenario, resolved (every default filled in)
     bpath = (base_dir / base) if base_dir is not None else Path(base)
@@ -458,39 +571,60 @@ def from_dict(raw: dict, base_dir: Path | None = None, name: str = "campaign") -
     import msgspec
 
     doc = msgspec.to_builtins(base_sc)
-    targets = {k: expand(doc, k) for k in [*fixed, *vary]}
     for k, v in fixed.items():
-        for parts in targets[k]:
+        for parts in expand(doc, k):
             _set(doc, parts, v)
+    if fixed:  # resolved again: what [set] adds (e.g. a table in an array) has its defaults
+        try:
+            doc = msgspec.to_builtins(scn.from_dict(doc))
+        except scn.ScenarioError as e:
+            raise CampaignError(f"invalid value in 'set': {e}") from None
+    # [vary] paths name something once [set] is applied (e.g. an element [set] adds)
+    targets = {k: expand(doc, k) for k, d in vary.items() if isinstance(d, Dist)}
     for k, d in vary.items():
-        if d.kind == "scale":
+        if isinstance(d, Cases):
+            d.check(doc)
+        elif d.kind == "scale":
             for parts in targets[k]:
                 apply_value(_get(doc, parts), {"scale": 1.0})  # the base value must be a number or vector
+    for k, *_ in derived:
+        expand(doc, k)
 
-    grids = [(k, d.grid) for k, d in vary.items() if d.kind == "grid"]
-    randoms = [(k, d) for k, d in vary.items() if d.kind != "grid"]
+    grids = [(k, d.grid) for k, d in vary.items() if isinstance(d, Dist) and d.kind == "grid"]
     variants: list[Variant] = []
     seen: dict[str, str] = {}
     cells = list(itertools.product(*[g for _, g in grids])) if grids else [()]
     for c, cell in enumerate(cells):
+        at_cell = dict(zip([k for k, _ in grids], cell))
         for s in range(samples):
             rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([seed, c, s])))
             vdoc = copy.deepcopy(doc)
             values: dict = {}
-            drawn_all = [(k, val) for (k, _), val in zip(grids, cell)] + [(k, d.draw(rng)) for k, d in randoms]
-            drawn_all.sort(key=lambda kv: list(vary).index(kv[0]))
-            for k, drawn in drawn_all:
-                for parts in targets[k]:
+            drawn_all = [(k, at_cell[k] if k in at_cell else d.draw(rng)) for k, d in vary.items()
+                         if not isinstance(d, Cases)]
+            dists = dict(drawn_all)
+            for k, d in vary.items():  # in file order (the random draws were made in that order)
+                if isinstance(d, Cases):
+                    values.update(d.apply(vdoc, d.draw_case(rng), rng))
+                    continue
+                drawn = dists[k]
+                for parts in expand(vdoc, k):
                     _set(vdoc, parts, apply_value(_get(vdoc, parts), drawn))
                 for suffix, cv in column_value(drawn).items():
                     values[k + suffix] = cv
             idx = len(variants)
             label = ", ".join(f"{k} = {v!r}" for k, v in values.items())
             try:
+                for k, hname, args in derived:
+                    val = derive.apply(hname, args, vdoc)
+                    for parts in expand(vdoc, k):
+                        _set(vdoc, parts, val)
+                    if isinstance(val, int | float) and not isinstance(val, bool):
+                        values[k] = val
                 vsc = scn.from_dict(vdoc)
                 make_plan(vsc)  # as `barlift check`: node kinds load, periods and topics fit
                 text = scn.to_toml(vsc)
-            except scn.ScenarioError as e:
+            except (scn.ScenarioError, derive.DeriveError) as e:
                 raise CampaignError(f"variant {idx} ({label or 'the base'}) refused: {e}") from None
             h = hashlib.sha256(text.encode()).hexdigest()
             vname = f"v{idx:04d}-{h[:8]}"

@@ -10,7 +10,7 @@
     barlift certs DIR --host NAME[=ADDR,...]...
     barlift watch --run-id ID --connect EP [--foxglove [HOST:]PORT]
     barlift command --run-id ID --connect EP land|hold|resume
-    barlift campaign CAMPAIGN --out DIR [--address ADDR] [--num-cpus N] [--record none|failed|all]
+    barlift campaign CAMPAIGN --out DIR [--address ADDR] [--num-cpus N] [--record none|failed|all] [--samples N]
                      [--resume] [--max-retries N]
     barlift campaign report DIR [--out OUT] [--json]
 
@@ -201,7 +201,7 @@ def cmd_campaign(args) -> int:
         print("barlift campaign: error: --out DIR is required", file=sys.stderr)
         return EXIT_REFUSED
     try:
-        camp = campaign.load(args.campaign)  # checked and resolved before Ray starts
+        camp = campaign.load(args.campaign, samples=args.samples)  # checked and resolved before Ray starts
         res = campaign_run.run(camp, args.out, address=args.address, num_cpus=args.num_cpus, record=args.record,
                                resume=args.resume, max_retries=args.max_retries)
     except campaign.CampaignError as e:
@@ -288,6 +288,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="keep the recordings of no / unsuccessful / all variants (default failed)")
     p.add_argument("--resume", action="store_true", help="run only the variants without a row in DIR")
     p.add_argument("--max-retries", type=int, default=2, help="retries of a task whose worker or node was lost")
+    p.add_argument("--samples", type=int, metavar="N",
+                   help="override the file's samples (the first N draws: the same variants as the file's first N)")
     p.add_argument("--json", action="store_true", help="report: print the summary as JSON")
     p.set_defaults(func=cmd_campaign)
 

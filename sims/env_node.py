@@ -2,7 +2,8 @@
 
 No inputs. Outputs ``env/wind`` (spatially uniform wind, world ENU, m/s: ``[env.wind]``
 segments and gusts plus ``[env.turbulence]`` Dryden turbulence seeded by ``run.seed``) and
-``env/obstacles`` (positions and velocities of ``[[env.obstacles]]``, possibly empty lists), both
+``env/obstacles`` (positions and velocities of the enabled ``[[env.obstacles]]``, possibly empty
+lists; a ``reference`` obstacle is placed on ``[controller.trajectory]``), both
 at the stamp being produced.
 """
 
@@ -11,6 +12,7 @@ from __future__ import annotations
 from barlift.bus.messages import EnvObstacles, EnvWind
 from barlift.bus.node import Node
 from barlift.sims.obstacles import Obstacles
+from barlift.sims.paths import BarTrajectory
 from barlift.sims.wind import DrydenTurbulence, TurbulenceParams, Wind
 
 
@@ -28,7 +30,8 @@ class EnvNode(Node):
         if self.wind is None:
             env = self.scenario.env
             self.wind = Wind(env.wind, env.turbulence, seed=self.scenario.run.seed)
-            self.obstacles = Obstacles(env.obstacles)
+            # obstacles of kind 'reference' sit on the bar's navigation reference
+            self.obstacles = Obstacles(env.obstacles, reference=BarTrajectory(self.scenario.controller.trajectory).position)
 
     def _out(self, t: float, wind: list[float]) -> dict:
         pos, vel = self.obstacles.state_lists(t)

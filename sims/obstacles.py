@@ -10,6 +10,14 @@ number of them can be declared in a scenario (``[[env.obstacles]]``) without cod
   with T = 90 s, is ``center = [10, -5, 14], radius = 2, period = 11.25`` (= T/8), phase 0,
   direction +1.
 - ``linear``: ξ_o(t) = start + velocity·(t − t0).
+- ``reference``: a static point on the bar's navigation reference, ξ_o(t) = ξ_ℓ*(time) + offset
+  (``[controller.trajectory]``, :class:`barlift.sims.paths.BarTrajectory`): an obstacle that
+  the reference path meets at ``time`` whatever trajectory a scenario (or a campaign variant)
+  flies. The paper's static obstacle [0, 0, 10] is ``kind = "reference", time = 45`` of the
+  paper's eight (ξ_ℓ*(T/2) = [0, 0, 10], T = 90 s).
+
+Any entry may be switched off with ``enabled = false`` (it is then not published: e.g. a
+campaign that adds an obstacle in only some of its variants).
 
 The paper's two obstacles in TOML::
 
@@ -39,10 +47,12 @@ _FIELDS = {
     "static": ("position",),
     "circle": ("center", "radius", "period"),
     "linear": ("start", "velocity"),
+    "reference": ("time",),
 }
-_OPTIONAL = {"static": (), "circle": ("phase", "direction"), "linear": ("t0",)}
-_ALL = ("position", "center", "radius", "period", "phase", "direction", "start", "velocity", "t0")
-_DEFAULTS = {"phase": 0.0, "direction": 1, "t0": 0.0}
+_OPTIONAL = {"static": (), "circle": ("phase", "direction"), "linear": ("t0",), "reference": ("offset",)}
+_ALL = ("position", "center", "radius", "period", "phase", "direction", "start", "velocity", "t0", "time", "offset")
+_DEFAULTS = {"phase": 0.0, "direction": 1, "t0": 0.0, "offset": [0.0, 0.0, 0.0]}
+_KINDS = ("static", "circle", "linear", "reference")
 
 
 class ObstacleParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
@@ -50,11 +60,14 @@ class ObstacleParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
 
     Fields used per ``kind`` (the others must be left out):
     ``static``: ``position``; ``circle``: ``center``, ``radius``, ``period`` (and optionally
-    ``phase``, ``direction``); ``linear``: ``start``, ``velocity`` (and optionally ``t0``).
+    ``phase``, ``direction``); ``linear``: ``start``, ``velocity`` (and optionally ``t0``);
+    ``reference``: ``time`` (and optionally ``offset``).
     """
 
-    kind: Literal["static", "circle", "linear"] = "static"
+    kind: Literal["static", "circle", "linear", "reference"] = "static"
     name: str = ""
+    #: false: the entry is ignored (not published)
+    enabled: bool = True
     #: static: the obstacle point (m, world ENU)
     position: Vec3 | None = None
     #: circle: centre of the horizontal circle (m, world ENU)
@@ -68,6 +81,10 @@ class ObstacleParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     #: linear: constant velocity (m/s, world ENU)
     velocity: Vec3 | None = None
     t0: Annotated[float, Meta(description="linear: time at which the obstacle is at start, s")] | None = None
+    #: reference: the time at which the bar's reference ξ_ℓ*(t) passes the obstacle (s)
+    time: Annotated[float, Meta(ge=0.0, description="reference: time on the bar reference, s")] | None = None
+    #: reference: displacement of the obstacle from ξ_ℓ*(time) (m, world ENU)
+    offset: Vec3 | None = None
 
     def __post_init__(self):
         need = _FIELDS[self.kind]
@@ -81,7 +98,7 @@ class ObstacleParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
                     f"field '{f}' does not apply to an obstacle of kind '{self.kind}' "
                     f"(expected {list(need) + list(_OPTIONAL[self.kind])})"
                 )
-        for f in ("position", "center", "start", "velocity", "radius", "period", "phase", "t0"):
+        for f in ("position", "center", "start", "velocity", "radius", "period", "phase", "t0", "time", "offset"):
             v = getattr(self, f)
             if v is None:
                 continue
@@ -98,11 +115,14 @@ class ObstacleParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
 class Obstacles:
     """Positions and velocities of a list of point obstacles (pure, analytic in time)."""
 
-    def __init__(self, obstacles: list[ObstacleParams]):
-        """obstacles: list of :class:`ObstacleParams` (may be empty)."""
-        self.params = list(obstacles)
+    def __init__(self, obstacles: list[ObstacleParams], reference=None):
+        """obstacles: list of :class:`ObstacleParams` (may be empty; entries with ``enabled =
+        false`` are left out); reference: the bar's navigation reference, a callable t (s) ->
+        ξ_ℓ*(t) (3,) m world ENU (e.g. :meth:`barlift.sims.paths.BarTrajectory.position`),
+        needed by obstacles of kind ``reference`` (which are static at ξ_ℓ*(time) + offset)."""
+        self.params = [o for o in obstacles if o.enabled]
         n = len(self.params)
-        self._kind = np.array([("static", "circle", "linear").index(o.kind) for o in self.params], dtype=int)
+        self._kind = np.array([_KINDS.index(o.kind) for o in self.params], dtype=int)
         self._p0 = np.zeros((n, 3))  # static position / circle centre / linear start
         self._v = np.zeros((n, 3))  # linear velocity
         self._r = np.zeros(n)
@@ -112,6 +132,11 @@ class Obstacles:
         for k, o in enumerate(self.params):
             if o.kind == "static":
                 self._p0[k] = o.position
+            elif o.kind == "reference":
+                if reference is None:
+                    raise ValueError(f"obstacle {o.name or k!r} of kind 'reference' needs the bar reference "
+                                     "(Obstacles(..., reference=BarTrajectory(...).position))")
+                self._p0[k] = np.asarray(reference(o.time), float) + np.asarray(o.get("offset"), float)
             elif o.kind == "circle":
                 self._p0[k] = o.center
                 self._r[k] = o.radius

@@ -84,3 +84,41 @@ def test_state_lists_are_the_state_arrays():
         assert np.asarray(lp).tobytes() == pos.tobytes() and np.asarray(lv).tobytes() == vel.tobytes()
     pos, vel = Obstacles([]).state(1.0)
     assert pos.shape == vel.shape == (0, 3) and Obstacles([]).state_lists(1.0) == ([], [])
+
+
+def test_reference_obstacle_sits_on_the_bar_reference_and_disabled_entries_are_left_out():
+    """``kind = "reference"``: static at ξ_ℓ*(time) + offset of the scenario's trajectory (the
+    paper's static obstacle [0, 0, 10] is the paper eight at T/2); ``enabled = false`` drops it."""
+    from barlift.sims.paths import BarTrajectory, BarTrajectoryParams
+
+    eight = BarTrajectory()
+    obs = Obstacles([ObstacleParams(kind="reference", time=45.0),
+                     ObstacleParams(kind="reference", time=10.0, offset=[0.0, 0.0, 1.5]),
+                     ObstacleParams(kind="static", position=[1, 2, 3], enabled=False)], reference=eight.position)
+    assert len(obs) == 2
+    pos, vel = obs.state(77.0)
+    assert np.allclose(pos[0], [0.0, 0.0, 10.0], atol=1e-12) and np.allclose(vel, 0.0)
+    x10 = [12 * math.cos(math.pi * 10 / 90), -12 * math.sin(2 * math.pi * 10 / 90), 14 - 8 * 10 / 90 + 1.5]
+    assert np.allclose(pos[1], x10, atol=1e-12)
+    circ = BarTrajectory(BarTrajectoryParams(kind="circle", period=60.0, center=[1, 2, 5], amplitude=[3, 0, 0],
+                                             drift=[0, 0, 0]))
+    p15 = Obstacles([ObstacleParams(kind="reference", time=15.0)], reference=circ.position).state(0.0)[0][0]
+    assert np.allclose(p15, circ.position(15.0)) and math.dist(p15, [1, 2, 5]) == pytest.approx(3.0)
+    with pytest.raises(ValueError, match="needs the bar reference"):
+        Obstacles([ObstacleParams(kind="reference", time=1.0)])
+    with pytest.raises(ScenarioError, match=r"env\.obstacles\[0\].*needs 'time'"):
+        from_dict({"env": {"obstacles": [{"kind": "reference"}]}})
+    with pytest.raises(ScenarioError, match=r"env\.obstacles\[0\].*'position' does not apply"):
+        from_dict({"env": {"obstacles": [{"kind": "reference", "time": 3.0, "position": [0, 0, 0]}]}})
+    with pytest.raises(ScenarioError, match=r"env\.obstacles\[0\]\.time"):
+        from_dict({"env": {"obstacles": [{"kind": "reference", "time": -3.0}]}})
+
+
+def test_env_node_places_reference_obstacles_on_the_scenario_trajectory():
+    from barlift.deploy.scenario import load
+    from barlift.sims.env_node import EnvNode
+
+    sc, _ = load("paper", ["env.obstacles=[{kind='reference', time=45.0}, {kind='reference', time=30.0, enabled=false}]"])
+    node = EnvNode("env", sc)
+    out = node.initial()["env/obstacles"]
+    assert len(out.positions) == 1 and np.allclose(out.positions[0], [0.0, 0.0, 10.0], atol=1e-12)
