@@ -12,7 +12,7 @@ or any file)::
     [set]                     # fixed values for every variant (key path = value)
     "env.turbulence.enabled" = true
 
-    [vary]                    # key path = distribution
+    [vary]                    # key path = distribution (or a label = cases, see below)
     "controller.k_v" = { uniform = [0.02, 0.04] }
     "uav.*.model" = { choice = ["xcell", "quad"] }
     "run.seed" = { int = [0, 1000] }
@@ -44,6 +44,38 @@ naming the first missing part and the keys that exist there.
   (rad from +x, counter-clockwise) and an optional vertical component (m/s, default 0); each
   DIST may be a plain number (fixed).
 
+**Cases** — a choice among whole sub-tables, each with its own dependent parameters: a
+``[vary]`` entry whose table has ``cases`` is a group (its key a label, the results column
+holding the chosen case's name, not a key path)::
+
+    [vary.trajectory]
+    weights = { eight = 2, circle = 1 }          # optional; equal by default
+    [vary.trajectory.cases.eight]
+    "controller.trajectory.kind" = "eight"
+    "controller.trajectory.period" = { uniform = [70.0, 100.0] }
+    [vary.trajectory.cases.circle]
+    "controller.trajectory.kind" = "circle"
+    "controller.trajectory.amplitude[0]" = { uniform = [5.0, 9.0] }
+
+One case is drawn per variant; its entries are applied in order (a plain value — a number, a
+vector, a whole table — is set; a distribution, not a grid, is drawn), so a later entry may
+draw inside a table an earlier one set. Every case's key paths are checked at load, drawn or
+not.
+
+**Derived values** (``[derive]``, :mod:`barlift.deploy.campaign_derive`): after ``[set]`` and
+``[vary]``, named helpers compute values that depend on what was drawn, from the variant's own
+scenario — ``"uav" = "formation_start"`` (the UAVs hang the bar at the trajectory's start),
+``"ugv.initial_poses" = "path_start"`` (the robots on the start of their path),
+``"run.duration" = { mission_bound = { ... } }`` (a bound on the whole mission). Helpers and
+their arguments are typed; one applied at another key path is refused.
+
+**Extending** another campaign: ``extends = "NAME"`` (a bundled campaign or a path relative to
+this file) reads that one first and merges this file's tables on top (arrays replaced): e.g.
+the same family with another ``base``.
+
+``samples`` may be overridden (``barlift campaign CAMPAIGN --samples N``): variant i of a grid
+point is drawn from ``[seed, cell, i]``, so N samples are the file's first N.
+
 **Success criteria**: ``NAME`` or ``NAME OP NUMBER`` (OP one of ``<``, ``<=``, ``>``, ``>=``,
 ``==``, ``!=``), joined by ``and``. NAME is a report metric
 (:func:`barlift.bridges.report.metrics_of`, e.g. ``final_bar_error_xy``, ``d_band_fraction``,
@@ -56,6 +88,8 @@ path against the base scenario, each criterion; then every variant is resolved a
 through the scenario's own validation and ``barlift check``'s (its nodes are built: a node
 class that does not load is found here, not in a Ray worker) — one refused variant refuses
 the campaign, naming it.
+``[set]`` is applied first and the result resolved again (a table it adds gets its defaults), so
+``[vary]`` may name what ``[set]`` added (``"env.obstacles[2].time"``).
 A variant is identified by the SHA-256 of its resolved scenario text (``--resume``).
 """
 
@@ -319,6 +353,19 @@ def _is_dist(v) -> bool:
     return isinstance(v, dict) and len([k for k in v if k in DISTRIBUTIONS]) == 1
 
 
+def _resolve_in_place(doc: dict) -> None:
+    """Fill in the defaults of ``doc`` (a scenario dict) if it validates as it is; else leave it
+    (a later entry may complete it, and the variant's own validation names what is wrong)."""
+    import msgspec
+
+    try:
+        full = msgspec.to_builtins(scn.from_dict(doc))
+    except scn.ScenarioError:
+        return
+    doc.clear()
+    doc.update(full)
+
+
 @dataclass
 class Cases:
     """A ``[vary]`` entry ``NAME = { cases = { CASE = { "key.path" = value or DIST, ... }, ... },
@@ -348,9 +395,9 @@ class Cases:
             for path, v in entries.items():
                 parse_path(path)
                 label = f"{name}.{case}: {path}"
+                if isinstance(v, dict) and "cases" in v:
+                    raise CampaignError(f"invalid cases entry {label!r}: cases do not nest")
                 if _is_dist(v):
-                    if "cases" in v:
-                        raise CampaignError(f"invalid cases entry {label!r}: cases do not nest")
                     d = Dist(label, v)
                     if d.kind == "grid":
                         raise CampaignError(f"invalid cases entry {label!r}: a case takes a value or a random "
@@ -390,6 +437,8 @@ class Cases:
             if isinstance(d, tuple):
                 for parts in targets:
                     _set(vdoc, parts, d[1])
+                if isinstance(d[1], dict | list):  # a table set whole gets its defaults back
+                    _resolve_in_place(vdoc)
                 continue
             drawn = d.draw(rng)
             for parts in targets:
