@@ -57,7 +57,7 @@ holding the chosen case's name, not a key path)::
     "controller.trajectory.kind" = "circle"
     "controller.trajectory.amplitude[0]" = { uniform = [5.0, 9.0] }
 
-One case is drawn per variant; its entries are applied in order (a plain value — a number, a
+One case is drawn per variant (``grid = true``: every case, a grid entry); its entries are applied in order (a plain value — a number, a
 vector, a whole table — is set; a distribution, not a grid, is drawn), so a later entry may
 draw inside a table an earlier one set. Every case's key paths are checked at load, drawn or
 not.
@@ -377,13 +377,15 @@ class Cases:
     spec: object
     cases: dict[str, list[tuple[str, object]]] = field(default_factory=dict)
     weights: list[float] | None = None
+    #: ``grid = true``: every case, as a grid entry (the full factorial with the other grids)
+    grid: bool = False
 
     def __post_init__(self):
         name, s = self.name, self.spec
         if not _GROUP_NAME.match(name):
             raise CampaignError(f"invalid cases entry {name!r}: its key is a label (letters, digits, '_', '-'), "
                                 "not a key path")
-        extra = set(s) - {"cases", "weights"}
+        extra = set(s) - {"cases", "weights", "grid"}
         if extra:
             raise CampaignError(f"invalid cases entry {name!r}: unknown key(s) {sorted(extra)} beside 'cases'")
         cs = s["cases"]
@@ -406,6 +408,10 @@ class Cases:
                 else:
                     out.append((path, ("value", copy.deepcopy(v))))
             self.cases[case] = out
+        if not isinstance(s.get("grid", False), bool) or (s.get("grid") and "weights" in s):
+            raise CampaignError(f"invalid cases entry {name!r}: grid expects true or false (true: every case, "
+                                "no weights)")
+        self.grid = bool(s.get("grid", False))
         if "weights" in s:
             w = s["weights"]
             if (not isinstance(w, dict) or set(w) != set(cs) or any(not isinstance(x, int | float) or isinstance(x, bool)
@@ -639,7 +645,8 @@ def from_dict(raw: dict, base_dir: Path | None = None, name: str = "campaign") -
     for k, *_ in derived:
         expand(doc, k)
 
-    grids = [(k, d.grid) for k, d in vary.items() if isinstance(d, Dist) and d.kind == "grid"]
+    grids = [(k, list(d.cases) if isinstance(d, Cases) else d.grid) for k, d in vary.items()
+             if (d.grid if isinstance(d, Cases) else d.kind == "grid")]
     variants: list[Variant] = []
     seen: dict[str, str] = {}
     cells = list(itertools.product(*[g for _, g in grids])) if grids else [()]
@@ -654,7 +661,7 @@ def from_dict(raw: dict, base_dir: Path | None = None, name: str = "campaign") -
             dists = dict(drawn_all)
             for k, d in vary.items():  # in file order (the random draws were made in that order)
                 if isinstance(d, Cases):
-                    values.update(d.apply(vdoc, d.draw_case(rng), rng))
+                    values.update(d.apply(vdoc, at_cell[k] if d.grid else d.draw_case(rng), rng))
                     continue
                 drawn = dists[k]
                 for parts in expand(vdoc, k):

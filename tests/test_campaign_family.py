@@ -57,6 +57,15 @@ def test_cases_draw_whole_sub_tables_with_their_own_parameters():
         assert p["radius"] == 9.0  # the replaced table got its defaults back
 
 
+def test_grid_cases_enumerate_every_case_with_the_other_grids():
+    c = cp.from_dict({"base": "paper", "samples": 2, "seed": 2, "vary": {
+        "trajectory": {**TRAJ_CASES, "grid": True}, "run.seed": {"grid": [1, 2, 3]}}})
+    combos = sorted((v.values["trajectory"], v.values["run.seed"]) for v in c.variants)
+    assert combos == sorted([(k, s) for k in ("eight", "circle") for s in (1, 2, 3)] * 2)
+    with pytest.raises(cp.CampaignError, match="grid expects true or false"):
+        cp.from_dict({"base": "paper", "vary": {"g": {**TRAJ_CASES, "grid": True, "weights": {"eight": 1, "circle": 1}}}})
+
+
 @pytest.mark.parametrize("group, msg", [
     ({"cases": {"a": {"controller.k_vv": 1.0}}}, "cases 'g', case 'a': unknown key path 'controller.k_vv'"),
     ({"cases": {"a": {"controller.k_v": 0.03}, "b": {"controller.nope": 1.0}}}, "case 'b': unknown key path"),
