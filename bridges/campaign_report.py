@@ -1,6 +1,7 @@
 """Report of a campaign's results table (``barlift campaign report DIR [--out OUT]``).
 
-Reads ``DIR/results.parquet`` and ``DIR/campaign.json`` (written by
+Reads ``DIR/results.parquet`` (or, for a campaign still running or interrupted, the rows
+appended so far to ``DIR/rows.jsonl`` when it holds more) and ``DIR/campaign.json`` (written by
 :mod:`barlift.deploy.campaign_run`) and gives:
 
 - the success rate overall and per criterion, each with its 95 % Wilson score interval
@@ -97,11 +98,29 @@ def load(dir_: str | Path) -> tuple[dict, list[dict]]:
     import pyarrow.parquet as pq
 
     d = Path(dir_)
-    meta_p, table_p = d / "campaign.json", d / "results.parquet"
-    for p in (meta_p, table_p):
-        if not p.exists():
-            raise FileNotFoundError(f"{str(p)!r} not found: is {str(d)!r} the --out of a barlift campaign?")
-    return json.loads(meta_p.read_text()), pq.read_table(table_p).to_pylist()
+    meta_p, table_p, rows_p = d / "campaign.json", d / "results.parquet", d / "rows.jsonl"
+    if not meta_p.exists() or not (table_p.exists() or rows_p.exists()):
+        missing = meta_p if not meta_p.exists() else table_p
+        raise FileNotFoundError(f"{str(missing)!r} not found: is {str(d)!r} the --out of a barlift campaign?")
+    meta = json.loads(meta_p.read_text())
+    rows = pq.read_table(table_p).to_pylist() if table_p.exists() else []
+    # a campaign still running (or killed) has more rows in rows.jsonl than in its last table
+    live = _jsonl_rows(rows_p, meta) if rows_p.exists() else []
+    return meta, (live if len(live) > len(rows) else rows)
+
+
+def _jsonl_rows(path: Path, meta: dict) -> list[dict]:
+    """The rows appended so far (a torn last line ignored), of this campaign's variants, in order."""
+    order = {v["hash"]: v["index"] for v in meta.get("variants", [])}
+    rows = []
+    for line in path.read_text().splitlines():
+        try:
+            r = json.loads(line)
+        except json.JSONDecodeError:
+            continue
+        if r.get("hash") in order:
+            rows.append(r)
+    return sorted(rows, key=lambda r: order[r["hash"]])
 
 
 def _first_comparison(text: str):

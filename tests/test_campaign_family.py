@@ -224,3 +224,23 @@ def test_robustness_campaigns_draw_the_issue_14_family(robustness):
         assert d["run"]["duration"] > T + 40.0 and d["run"]["stop_after_settled"] == 10.0
     assert kinds == {"eight", "circle", "lissajous"} and paths == {"circle", "line", "expr"}
     assert 0.4 < np.mean(third) < 0.6  # a third obstacle in half of the variants
+
+
+def test_report_reads_the_rows_of_a_campaign_still_running(tmp_path):
+    """`barlift campaign report DIR` of a running (or killed) campaign: the rows appended to
+    rows.jsonl so far (a torn last line ignored, rows of other variants left out), in order."""
+    import json
+
+    from barlift.bridges import campaign_report as crep
+
+    meta = {"name": "c", "variants": [{"name": "a", "hash": "h1", "index": 0}, {"name": "b", "hash": "h2", "index": 1}],
+            "success": {"ok": "completed"}, "columns": []}
+    (tmp_path / "campaign.json").write_text(json.dumps(meta))
+    rows = [{"variant": "b", "hash": "h2", "index": 1, "outcome": "completed", "success": True, "ok:ok": True},
+            {"variant": "x", "hash": "other", "index": 5, "outcome": "completed", "success": True},
+            {"variant": "a", "hash": "h1", "index": 0, "outcome": "incomplete", "success": False, "ok:ok": False}]
+    (tmp_path / "rows.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows) + '{"variant": "tor')
+    m, got = crep.load(tmp_path)
+    assert [r["variant"] for r in got] == ["a", "b"]
+    s = crep.summarize(m, got)
+    assert s["success"]["k"] == 1 and s["success"]["n"] == 2
