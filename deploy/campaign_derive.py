@@ -18,6 +18,9 @@ variant as the previous ones left it:
   control points on the start of ``[ugv.path]`` (s = 0; an ``expr`` path: s = s_range[0]), S
   apart along its tangent (robot 1 ahead, default S = ``payload.bar_length``), heading along
   the tangent.
+- ``"controller.trajectory.end" = { trajectory_end = { periods = P } }`` — the navigation
+  trajectory ends after P of its periods (then the controller's rendezvous stage flies to the
+  robots), whatever period was drawn.
 - ``"run.duration" = { mission_bound = { ... } }`` — a duration bound for the whole mission:
   t_nav (the navigation's end: ``controller.trajectory.end`` where the scenario has it,
   else ``periods`` × ``controller.trajectory.period``) + the rendezvous (the horizontal
@@ -59,6 +62,12 @@ class PathStartArgs(_Args):
     ``payload.bar_length``."""
 
     spacing: Pos | None = None
+
+
+class TrajectoryEndArgs(_Args):
+    """``trajectory_end``: the navigation's length in trajectory periods."""
+
+    periods: Pos = 1.0
 
 
 class MissionBoundArgs(_Args):
@@ -147,6 +156,11 @@ def robots_midpoint_at(path, t: float, steps: int = 400) -> np.ndarray:
     return path.point(s)
 
 
+def trajectory_end(doc, args: TrajectoryEndArgs) -> float:
+    """``controller.trajectory.end`` = ``periods`` × ``controller.trajectory.period`` (s)."""
+    return float(args.periods * float(doc["controller"]["trajectory"]["period"]))
+
+
 def navigation_end(doc, periods: float) -> float:
     """The navigation's end (s): ``controller.trajectory.end`` if the scenario has it (set),
     else ``periods`` trajectory periods."""
@@ -172,6 +186,7 @@ def mission_bound(doc, args: MissionBoundArgs) -> float:
 HELPERS = {
     "formation_start": ("uav", FormationStartArgs, formation_start),
     "path_start": ("ugv.initial_poses", PathStartArgs, path_start),
+    "trajectory_end": ("controller.trajectory.end", TrajectoryEndArgs, trajectory_end),
     "mission_bound": ("run.duration", MissionBoundArgs, mission_bound),
 }
 
