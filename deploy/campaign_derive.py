@@ -162,10 +162,10 @@ def trajectory_end(doc, args: TrajectoryEndArgs) -> float:
 
 
 def navigation_end(doc, periods: float) -> float:
-    """The navigation's end (s): ``controller.trajectory.end`` if the scenario has it (set),
-    else ``periods`` trajectory periods."""
+    """The navigation's end (s): ``controller.trajectory.end`` if the scenario has it (set and
+    finite), else ``periods`` trajectory periods."""
     end = doc["controller"]["trajectory"].get("end")
-    if isinstance(end, int | float) and not isinstance(end, bool) and end > 0:
+    if isinstance(end, int | float) and not isinstance(end, bool) and 0 < end < math.inf:
         return float(end)
     return periods * float(doc["controller"]["trajectory"]["period"])
 
