@@ -159,6 +159,16 @@ def test_mission_bound_adds_navigation_rendezvous_descent_landing_and_settling()
     assert e == pytest.approx([40.0, 0.0], abs=1e-9)
 
 
+def test_trajectory_end_is_a_number_of_the_drawn_periods():
+    c = cp.from_dict({"base": "paper", "samples": 5, "seed": 1,
+                      "vary": {"controller.trajectory.period": {"uniform": [60.0, 100.0]}},
+                      "derive": {"controller.trajectory.end": {"trajectory_end": {"periods": 1.5}}}})
+    for v, d in zip(c.variants, _docs(c)):
+        tr = d["controller"]["trajectory"]
+        assert tr["end"] == pytest.approx(1.5 * tr["period"], rel=1e-15)
+        assert v.values["controller.trajectory.end"] == tr["end"]
+
+
 @pytest.mark.parametrize("derive, msg", [
     ({"uav.1.position": "formation_start"}, "formation_start sets 'uav', not 'uav.1.position'"),
     ({"run.duration": "nosuch"}, "unknown helper 'nosuch'"),
@@ -221,6 +231,7 @@ def test_robustness_campaigns_draw_the_issue_14_family(robustness):
         obs = d["env"]["obstacles"]
         assert len(obs) == 3 and obs[2]["kind"] == "reference" and 0.0 < obs[2]["time"] < T
         third.append(obs[2]["enabled"])
+        assert tr["end"] == T  # one period of navigation, then the rendezvous
         assert d["run"]["duration"] > T + 40.0 and d["run"]["stop_after_settled"] == 10.0
     assert kinds == {"eight", "circle", "lissajous"} and paths == {"circle", "line", "expr"}
     assert 0.4 < np.mean(third) < 0.6  # a third obstacle in half of the variants
