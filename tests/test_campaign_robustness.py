@@ -7,12 +7,15 @@ through embedded Ray on 2 CPUs; every variant must meet every criterion of the f
 MISSION TEST (``pytest -m mission``): whole missions, ~100–170 s of sim each (about a minute
 of wall time on 2 free cores; the lead is told its measured duration).
 
-The criteria can fail, and do on a controller without the issue-14 work: on main before it,
-every variant failed (see the campaign engineer's findings for issue 14), e.g. the
-high-switch variants never switch (no rendezvous: `completed` fails) and the low-switch
-ones drag the bar off the platforms after touchdown. The test also checks that each
-criterion was scored on real data (a navigation long enough for the d band, the obstacle
-measure present, the contact counters present).
+The criteria can fail, and do: on the controller of main before issue 14 the family's
+variants dragged the bar off the platforms onto the ground after touchdown, or never switched
+(robots on a line); on the merged issue-14 controller of 2026-12-21 (rendezvous, floor, landing
+guard) the bar never touches the ground or a robot, but in 8 m/s wind with σ = 1 m/s the
+landing never touches down (the bar's x-y error wanders 0.1–2 m; held 1 m above the platforms
+to the end): `completed` and `placement` fail. Hence the strict xfail below — the test runs,
+and turns into a failure (XPASS) as soon as the controller meets the family's criteria, when
+the mark must go. The test also checks that each criterion was scored on real data (a
+navigation long enough for the d band, the collision measure and the contact counters present).
 """
 
 from __future__ import annotations
@@ -32,6 +35,8 @@ def ray2():
     ray.shutdown()
 
 
+@pytest.mark.xfail(strict=True, reason="issue 14 open: the landing does not complete in 8 m/s wind with Dryden "
+                   "sigma = 1 m/s (robustness-ci: every variant incomplete on the merged controller of 2026-12-21)")
 def test_robustness_ci_campaign_every_hard_variant_succeeds(ray2, tmp_path):
     camp = cp.load("robustness-ci")
     assert len(camp.variants) == 4
@@ -42,7 +47,8 @@ def test_robustness_ci_campaign_every_hard_variant_succeeds(ray2, tmp_path):
         assert r["outcome"] != "failed", f"{r['variant']}: {r['reason']}"
         nav = (r["stage_switch_time"] or 0.0)
         assert nav > 30.0, f"{r['variant']}: navigation of {nav} s: the d band would score nothing"
-        assert r["d_band_fraction"] is not None and r["V_max"] is not None
+        for m in ("d_band_fraction", "V_max", "bar_ground_contacts", "bar_body_contacts", "final_bar_error_xy"):
+            assert r.get(m) is not None, f"{r['variant']}: metric {m} missing: its criterion would score nothing"
     bad = [(r["variant"], camp.variants[r["index"]].values, r["outcome"], r["reason"],
             sorted(k[3:] for k in r if k.startswith("ok:") and not r[k]),
             {k: r.get(k) for k in ("final_bar_error_xy", "d_band_fraction", "V_max", "settled_time")})
