@@ -16,8 +16,8 @@ passed without progress:
   silent rules is reduced by the run-queue wait the caller reports (``waited``,
   :mod:`barlift.bus.runqueue`): time the process's threads were runnable but had no CPU does
   not count as time without progress (a deadlocked, blocked or stopped process does not wait on
-  a run queue; a busy loop runs), so a starved node is not declared dead and a real hang is
-  still named, after ``timeout`` of the CPU time it could have had;
+  a run queue; a busy loop runs), so a starved node is not declared dead; at most half of the
+  window is excused, so a real hang is still named within twice ``timeout`` of wall time;
 - a lockstep **stall**: no node stepped for ``timeout`` while every unfinished node waits for
   an input and the pacing (``--rt-factor``) does not hold them back: each waiting node with the
   input and stamp it waits for, and, when its producer already produced that stamp, that the
@@ -70,7 +70,10 @@ class Watchdog:
         live = {n: h for n, h in health.items() if not h.get("done")}
 
         def starved(name: str, window: float) -> float:
-            return waited(name, window) if waited is not None and window > 0.0 else 0.0
+            # at most half the window is excused: a verdict comes within 2 x timeout of wall
+            # time whatever the load (a thread that wakes often waits on the run queue at every
+            # wake-up of a loaded machine, a sleeping loop too)
+            return min(waited(name, window), 0.5 * window) if waited is not None and window > 0.0 else 0.0
 
         wait = {n: starved(n, h.get("busy", 0.0)) for n, h in live.items()
                 if h.get("busy", 0.0) > (self.timeout if h.get("steps") else self.first_step)}

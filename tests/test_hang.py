@@ -151,12 +151,14 @@ def test_watchdog_rules_on_snapshots():
     assert "node plant waits for toy/force @ 0.500 s, which pd produced" in v and dog.culprits == ["plant"]
     # CPU starvation is not a hang: the run-queue wait of the window is not counted
     dog = Watchdog(plan, timeout=1.0)
-    busy = {"plant": h(10, 5), "pd": h(10, 1, busy=3.0)}
-    assert dog.check(0.0, busy, waited=lambda name, window: 2.5 if name == "pd" else 0.0) is None
-    v = dog.check(0.0, busy, waited=lambda name, window: 1.5)
-    assert "node pd hung" in v and "(1.50 s of it waiting for a CPU)" in v
-    assert dog.check(0.0, {}, {"w": (3.0, ["pd"], True)}, waited=lambda name, window: 2.5) is None
-    assert "node pd silent" in dog.check(0.0, {}, {"w": (3.0, ["pd"], True)}, waited=lambda name, window: 0.5)
+    starved = {"plant": h(10, 5), "pd": h(10, 1, busy=1.8)}
+    assert dog.check(0.0, starved, waited=lambda name, window: 1.5 if name == "pd" else 0.0) is None
+    v = dog.check(0.0, {"plant": h(10, 5), "pd": h(10, 1, busy=3.0)}, waited=lambda name, window: 1.2)
+    assert "node pd hung" in v and "(1.20 s of it waiting for a CPU)" in v
+    # at most half the window is excused: within 2 x timeout whatever the load
+    assert "node pd hung" in dog.check(0.0, {"plant": h(10, 5), "pd": h(10, 1, busy=2.1)}, waited=lambda name, window: window)
+    assert dog.check(0.0, {}, {"w": (1.8, ["pd"], True)}, waited=lambda name, window: 2.5) is None
+    assert "node pd silent" in dog.check(0.0, {}, {"w": (2.1, ["pd"], True)}, waited=lambda name, window: 2.5)
     # pacing (--rt-factor) holding the nodes back is not a stall
     dog = Watchdog(plan, timeout=1.0)
     assert dog.check(0.0, snap) is None and dog.check(5.0, snap, held_until=4.5) is None
