@@ -6,7 +6,8 @@ through embedded Ray on 2 CPUs; every variant must meet every criterion of the f
 
 MISSION TEST (marker ``mission``): four whole missions, 588 s of sim in all. Measured: 568 s
 of wall time on the 2-core machine at load 11–20 (two other campaign workers running); on 2
-free cores at the paper run's ~12x real time per core that is ~25 s per variant.
+free cores, at the paper run's ~12x real time per core, it would be ~40 s with Ray's start-up
+(an estimate: no free machine was available to measure it).
 
 The criteria can fail, and do: on the controller of main before issue 14 the family's
 variants dragged the bar off the platforms onto the ground after touchdown, or never switched
