@@ -774,25 +774,27 @@ class _MultiProcessRun:
         except (RuntimeError, TimeoutError) as e:
             if L._stop_reason:
                 return self.fail(L._stop_reason)
-            dead = [p for p, c in children.items() if c.poll() is not None]
-            detail = "; ".join(f"{p}: {self.logs[p].read_text(errors='replace')[-2000:]}" for p in dead)
-            self.lost.extend(n for p in dead for n in L.procs[p])
-            return self.fail(f"start failed ({e}); processes exited: {dead} {detail}")
+            return self._start_failed(f"start failed ({e}); processes exited:")
         # every node's liveliness token must be up before t = 0
         deadline = time.monotonic() + L.sc.deploy.start_timeout
         while not set(L.nodes) <= self.alive_now | {n.name for n in self.local_nodes}:
             if L._stop_reason:
                 return self.fail(L._stop_reason)
-            dead = [p for p, c in children.items() if c.poll() is not None]
-            if dead:  # a worker that gave up (or crashed) after the barrier: its token never comes
-                detail = "; ".join(f"{p}: {self.logs[p].read_text(errors='replace')[-2000:]}" for p in dead)
-                self.lost.extend(n for p in dead for n in L.procs[p])
-                return self.fail(f"start failed (a process exited before its nodes' liveliness came up): {dead} {detail}")
+            if dead_child():  # a worker that gave up (or crashed) after the barrier: its token never comes
+                return self._start_failed("start failed (a process exited before its nodes' liveliness came up):")
             if time.monotonic() > deadline:
                 missing = sorted(set(L.nodes) - self.alive_now)
                 return self.fail(f"no liveliness from nodes {missing}")
             time.sleep(0.01)
         return None
+
+    def _start_failed(self, why: str) -> RunResult:
+        """The failure of a start that a process left: ``why``, the exited processes and the
+        tail of each one's output; their nodes count as lost."""
+        dead = [p for p, c in self.children.items() if c.poll() is not None]
+        detail = "; ".join(f"{p}: {self.logs[p].read_text(errors='replace')[-2000:]}" for p in dead)
+        self.lost.extend(n for p in dead for n in self.L.procs[p])
+        return self.fail(f"{why} {dead} {detail}")
 
     def go(self) -> None:
         """Send ``start`` (t0 on the wall clock) and start the launcher's own nodes; from now
