@@ -75,11 +75,9 @@ class Watchdog:
             # wake-up of a loaded machine, a sleeping loop too)
             return min(waited(name, window), 0.5 * window) if waited is not None and window > 0.0 else 0.0
 
-        wait = {n: starved(n, h.get("busy", 0.0)) for n, h in live.items()
-                if h.get("busy", 0.0) > (self.timeout if h.get("steps") else self.first_step)}
-        hung = sorted((n for n, w in wait.items()
-                       if live[n]["busy"] - w > (self.timeout if live[n].get("steps") else self.first_step)),
-                      key=lambda n: -live[n]["busy"])
+        bound = {n: self.timeout if h.get("steps") else self.first_step for n, h in live.items()}
+        wait = {n: starved(n, h.get("busy", 0.0)) for n, h in live.items() if h.get("busy", 0.0) > bound[n]}
+        hung = sorted((n for n, w in wait.items() if live[n]["busy"] - w > bound[n]), key=lambda n: -live[n]["busy"])
         if hung:
             self.culprits = hung
             parts = [f"node {n} hung: its step from t = {live[n]['t'] * tick:.3f} s has not returned for "
