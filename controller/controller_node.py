@@ -151,7 +151,10 @@ class ControllerNode(Node):
         self.path: PlanarPathParams = getattr(ugv, "path", None) or PlanarPathParams()
         self.ugv_a = float(getattr(ugv, "a", 0.15)) if ugv is not None else 0.15
         self.geom, self.bar_weight = geometry_from_scenario(scenario)
-        self.ctl = FormationController(self.cp, self.lp, self.path, self.geom, self.bar_weight)
+        lim = getattr(ugv, "limits", None)
+        #: the robots' (a, ω_max) for landing.robot_turn_bound (None: unlimited robots)
+        self.robot_turn = (self.ugv_a, float(lim.max_yaw_rate)) if lim is not None and lim.enabled else None
+        self.ctl = FormationController(self.cp, self.lp, self.path, self.geom, self.bar_weight, self.robot_turn)
         self.inputs = {
             "uav/1/state": UavState,
             "uav/2/state": UavState,
@@ -224,7 +227,7 @@ class ControllerNode(Node):
         q = np.array([0.0, -2.0, 18.0, 0.0, 0.0, 2.0, 18.0, 0.0])
         ends = np.array([[0.0, -1.0, 14.0], [0.0, 1.0, 14.0]])
         tk.formation(q)  # hold_output (failsafe)
-        ctl = FormationController(self.cp, self.lp, self.path, self.geom, self.bar_weight)
+        ctl = FormationController(self.cp, self.lp, self.path, self.geom, self.bar_weight, self.robot_turn)
         meas = Measurement(
             t=0.0, q=q, q_dot=np.zeros(8), bar_center=ends.mean(axis=0), bar_ends=ends, bar_yaw=0.0, bar_pitch=0.0,
             bar_end_velocities=np.zeros((2, 3)), forces=np.array([20.0, 20.0]), contact=(False, False),

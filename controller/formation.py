@@ -284,6 +284,16 @@ class LandingParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     )
     k_dm: Annotated[list[Gain], Meta(min_length=2, max_length=2)] = msgspec.field(default_factory=lambda: [1.0, 1.0])
     k_gammam: Annotated[list[Gain], Meta(min_length=2, max_length=2)] = msgspec.field(default_factory=lambda: [1.0, 1.0])
+    #: bound the robots' formation-rotation rate k_γm,1 (rad/s, the saturation of the γ_m row)
+    #: by what the robots can turn: a rotation of their line at γ̇ moves each control point
+    #: across its heading at (ℓB/2)γ̇, which a unicycle makes by turning at ω = (ℓB/2)γ̇/a (a the
+    #: control-point offset); kept within the robots' yaw-rate limit ω_max ([ugv.limits]) it is
+    #: k_γm,1 ≤ 2aω_max/ℓB (0.26 rad/s for the Pioneers and the 2 m bar). Beyond it the robots'
+    #: yaw-rate references saturate, and with the identified dynamics' lag (θ2/θ6 ≈ 0.23 s) the
+    #: saturated loop falls into a limit cycle: d_m ± 0.4–0.6 m, headings ± 1 rad, period ≈ 4 s,
+    #: after a step of γ_ref as small as 0.3 rad (robots-only closed loop; the campaign's robots
+    #: on a circle with the identified model failed 7 of 8). False: the gain as given.
+    robot_turn_bound: bool = True
     K_m1: Annotated[float, Meta(gt=0.0, description="K_m,1 = K_m1 I2, m/s")] = 0.5
     K_m2: Annotated[float, Meta(gt=0.0, description="K_m,2 = K_m2 I2, 1/m")] = 1.5
     touchdown_height: Annotated[float, Meta(gt=0.0, description="touchdown: bar centre less than this above h_r, m")] = 0.10
@@ -344,6 +354,16 @@ class LandingParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     #: turning their line back to θ* + π or re-spacing them slid it on them); "hold" — the UAVs hold the height they had at settling
     #: (the earlier behaviour: the robots' motion reloads a taut cable).
     settled_mode: Literal["unload", "hold"] = "unload"
+    #: touchdown: once both bar ends rest on their platforms, the UAVs fly the settled stage's
+    #: rigid formation (x-y on the robots' midpoint, d held, each cable unloaded by its measured
+    #: force, ``settled_mode = "unload"``) and the robots hold their spacing and line, instead of
+    #: the landing law (20) pressing the bar's height reference down: the bar resting on the
+    #: platforms does not follow that reference, the UAVs' descent then spread them (d 4.5 →
+    #: 5.4 m), the d row stopped the descent and the cables kept ≈ 6 N each, the ends hovered at
+    #: the 40 % threshold for 15 s and the robots' turning slid the bar off (campaign variant
+    #: X-Cell v0007). The landing guard still watches the alignment (go-around). False: the
+    #: landing law to settling (the earlier behaviour).
+    touchdown_carry: bool = True
     unload_fraction: Annotated[float, Meta(gt=0.0, lt=0.5, description="settled: cable force target, share of the bar weight")] = 0.05
     unload_depth: Annotated[float, Meta(ge=0.0, description="settled: the UAVs go on this far below where their cable went slack, m")] = 0.3
     unload_rate: Annotated[float, Meta(gt=0.0, description="settled: UAV descent rate while unloading, m/s")] = 0.1
@@ -357,7 +377,8 @@ def _law(p: ControllerParams, L: LandingParams) -> tuple[ControllerParams, Landi
     if p.law != "paper":
         return p, L
     return p.literal(), msgspec.structs.replace(L, swing_damping=0.0, swing_lead=0.0, swing_washout=0.0,
-                                                funnel=False, settled_mode="hold")
+                                                funnel=False, settled_mode="hold", robot_turn_bound=False,
+                                                touchdown_carry=False)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -677,10 +698,11 @@ def _landing_distance(xl, xi_m, h_r):
 class FormationController:
     """The null-space formation controller with its stage supervisor (pure: no bus, no clock).
 
-    ``FormationController(params, landing, path, geometry, bar_weight)``; then
+    ``FormationController(params, landing, path, geometry, bar_weight, robot_turn)``; then
     ``update(measurement, dt) -> Output`` once per period. ``path`` is the robots' planar path
     (``scenario.ugv.path``), ``geometry`` a :class:`barlift.controller.tasks.Geometry`,
-    ``bar_weight`` = m_B g (N, for the settled test).
+    ``bar_weight`` = m_B g (N, for the settled test), ``robot_turn`` the robots' (a m, ω_max
+    rad/s) for ``landing.robot_turn_bound`` (None: no bound).
     """
 
     def __init__(
@@ -690,8 +712,11 @@ class FormationController:
         path: PlanarPathParams | None = None,
         geometry: tk.Geometry | None = None,
         bar_weight: float = 4.75 * 9.7917,
+        robot_turn: tuple[float, float] | None = None,
     ):
         self.p, self.L = _law(params or ControllerParams(), landing or LandingParams())
+        #: the robots' (control-point offset a m, yaw-rate limit ω_max rad/s), or None (unlimited)
+        self.robot_turn = robot_turn
         self.geom = geometry or tk.Geometry(lam=self.p.lam)
         self.traj = BarTrajectory(self.p.trajectory)
         #: mission start (run time, s): the trajectory and the weight schedule run on t − t0
@@ -747,6 +772,9 @@ class FormationController:
         self._K = np.array([p.k_v, *p.k_d, *p.k_lz, *p.k_lx, *p.k_ly, *p.k_gamma2, *p.k_psi1, *p.k_psi2,
                             *self._d_band], dtype=np.float64)
         self._k_dm, self._k_gm = tuple(map(float, L.k_dm)), tuple(map(float, L.k_gammam))
+        if L.robot_turn_bound and self.robot_turn is not None:  # LandingParams.robot_turn_bound
+            a, w_max = self.robot_turn
+            self._k_gm = (min(self._k_gm[0], 2.0 * a * w_max / float(self.geom.bar_length)), self._k_gm[1])
 
     def retune(self, params: ControllerParams, landing: LandingParams) -> None:
         """Use new gains and landing parameters from the next :meth:`update` on (live steering),
@@ -858,6 +886,24 @@ class FormationController:
         err = dict(xm=xs - xm, ym=ys - ym, dm=dm_ref - rb.dm, gammam=float(o[4]))
         return o[0:4], err
 
+    def _carrying(self, meas: Measurement) -> bool:
+        """Touchdown with ``landing.touchdown_carry``: from the first step with both bar ends on
+        their platforms (a carry, once begun, lasts to settling or a go-around)."""
+        L = self.L
+        if not (L.touchdown_carry and L.settled_mode == "unload"):
+            return False
+        return self._hold is not None or (meas.contact is not None and all(meas.contact))
+
+    def _robot_carry(self, rp: dict):
+        """Robots' commands while they carry the bar: the distance and the line's offset from the
+        path angle that they had when the carry began, held (the bar rests across the two
+        platforms; a change of either slides it on them)."""
+        rb = rp["rb"]
+        if "robots" not in self._hold:
+            self._hold["robots"] = (tk.wrap_2pi(rb.gamma_m - self._path_gamma(rp)), rb.dm)
+        off, dm0 = self._hold["robots"]
+        return self._robot_cmd(rp, self._path_gamma(rp) + off, rp["theta_dot"], dm0)
+
     def _path_gamma(self, rp: dict) -> float:
         """Robots' relative-orientation reference along the path: θ* (+π with keep_order: robot 1
         ahead, since γ_m points from robot 1 to robot 2)."""
@@ -943,22 +989,21 @@ class FormationController:
             events += self._guard_events
             stage = self.sup.stage  # a go-around takes touchdown back to landing
             gdot = bar_yaw_dot if p.gamma2_dot_ff == "filtered" else 0.0
+            if stage != TOUCHDOWN:
+                self._hold = None  # a go-around ends a carry (LandingParams.touchdown_carry)
             if lost:
                 vm, rerr = None, {}
+            elif stage == TOUCHDOWN and self._carrying(meas):
+                v, status, d2 = self._settled(t, q, f, meas, rp, fdt)
+                diag.update(d2)
+                vm, rerr = self._robot_carry(rp)
             else:
                 vm, rerr = self._robot_cmd(rp, bar_yaw, gdot)
         elif stage == SETTLED and rp is not None:
             v, status, d2 = self._settled(t, q, f, meas, rp, fdt)
             diag.update(d2)
             if L.settled_mode == "unload":
-                # the robots carry the bar in the formation they settled in: their distance and
-                # their line's offset from the path angle held (the bar rests across the two
-                # platforms; a change of either slides it on them)
-                rb = rp["rb"]
-                if "robots" not in self._hold:
-                    self._hold["robots"] = (tk.wrap_2pi(rb.gamma_m - self._path_gamma(rp)), rb.dm)
-                off, dm0 = self._hold["robots"]
-                vm, rerr = self._robot_cmd(rp, self._path_gamma(rp) + off, rp["theta_dot"], dm0)
+                vm, rerr = self._robot_carry(rp)
             else:
                 vm, rerr = self._robot_cmd(rp, self._path_gamma(rp), rp["theta_dot"])
         else:  # idle/failsafe handled above; a landing or settled stage that never saw the robots
