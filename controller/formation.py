@@ -336,6 +336,14 @@ class LandingParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     max_descent_rate: Annotated[float, Meta(gt=0.0, description="the bar-height reference descends at most this fast, m/s")] = 0.3
     final_descent_rate: Annotated[float, Meta(gt=0.0, description="slowest descent toward the funnel floor, m/s")] = 0.05
     funnel_tau: Annotated[float, Meta(ge=0.0, description="descent speed ≤ (distance to the funnel floor)/τ, s (0 = off)")] = 2.0
+    #: below the clearance (the final descent, and the touchdown ramp until a bar end touches),
+    #: the reference descends only while the bar is aligned within the touchdown tolerances and
+    #: holds its height otherwise (landing.py): the bar freezes on the platforms where it first
+    #: touches them, and in the campaign the x-y error still changed by 4–6 cm over the last
+    #: 10 cm of descent (a slow lateral oscillation of the formation over robots on a circle), so
+    #: bars accepted 8–10 cm off came to rest 12–14 cm off. False: the descent goes on whatever
+    #: the alignment below the clearance (only the go-around thresholds watch it).
+    final_gate: bool = True
     climb_rate: Annotated[float, Meta(gt=0.0, description="the reference climbs (funnel, go-around) at most this fast, m/s")] = 0.3
     #: 2.5: with touchdown_xy = 0.1 m the final descent is aborted when the bar centre is 0.25 m
     #: off, the half-length of the robots' platforms (0.5 m along the robots' line, along which
@@ -348,15 +356,18 @@ class LandingParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     platform_timeout: Annotated[float, Meta(gt=0.0, description="a robot state older than this is a lost platform, s")] = 0.5
     #: settled stage: "unload" — each UAV descends while its measured cable force exceeds
     #: ``unload_fraction`` of the bar weight and ``unload_depth`` further, and the UAV distance d
-    #: is held at its value at settling (the bar's weight stays on the platforms, see
+    #: and their midpoint's x-y offset from the robots' midpoint are held at their values at settling (or at the carry's start; the bar's weight stays on the platforms, see
     #: FormationController._unload), and the robots keep the distance and the offset of their
     #: line from the path angle that they settled with (the bar rests across both platforms:
     #: turning their line back to θ* + π or re-spacing them slid it on them); "hold" — the UAVs hold the height they had at settling
     #: (the earlier behaviour: the robots' motion reloads a taut cable).
     settled_mode: Literal["unload", "hold"] = "unload"
-    #: touchdown: once both bar ends rest on their platforms, the UAVs fly the settled stage's
-    #: rigid formation (x-y on the robots' midpoint, d held, each cable unloaded by its measured
-    #: force, ``settled_mode = "unload"``) and the robots hold their spacing and line, instead of
+    #: touchdown: once a bar end touches its platform, the UAVs fly the settled stage's rigid
+    #: formation (their midpoint's x-y offset from the robots' midpoint and d held as they were,
+    #: each cable unloaded by its measured force, ``settled_mode = "unload"``: no motion relative
+    #: to the robots that a still-loaded cable would drag the bar with — the x-y rows tracking
+    #: the robots' midpoint slid a bar that was down but not yet unloaded 4 cm across its
+    #: platforms) and the robots hold their spacing and line, instead of
     #: the landing law (20) pressing the bar's height reference down: the bar resting on the
     #: platforms does not follow that reference, the UAVs' descent then spread them (d 4.5 →
     #: 5.4 m), the d row stopped the descent and the cables kept ≈ 6 N each, the ends hovered at
@@ -739,7 +750,7 @@ class FormationController:
         self.t_prev: float | None = None
         self._vhat = np.array([math.cos(self.p.trajectory.heading), math.sin(self.p.trajectory.heading)])
         self._psi_prev = np.full(2, np.nan)  # last UAV yaw references (NaN: none yet)
-        self._z_td0: float | None = None
+        self._z_td: float | None = None  # the touchdown ramp's reference (m)
         self._hold: dict | None = None
         self.guard = lg.LandingGuard(self.L, self.geom.bar_length)
         self._rp_last: dict | None = None  # the robots' path state at the last step with robots
@@ -876,23 +887,27 @@ class FormationController:
                     v_star=v_star, xi_star=D[0])
 
     def _robot_cmd(self, rp: dict, gamma_ref: float, gamma_ref_dot: float, dm_ref: float | None = None):
+        """Robots' commands (4,) m/s of (20) and their errors: midpoint toward the path's point
+        ξ*(s), distance toward ``dm_ref`` (m, default ℓB), line angle toward gamma_ref (rad, its
+        rate gamma_ref_dot rad/s)."""
         L = self.L
         rb = rp["rb"]
         dm_ref = self.geom.bar_length if dm_ref is None else dm_ref
-        th = ns.robot_tanh(L.K_m2, rp["xi_star"], rp["xi_m"])
+        xi_star = rp["xi_star"]
+        th = ns.robot_tanh(L.K_m2, xi_star, rp["xi_m"])
         o = _robot_law(rb.J_dm, rb.J_gamma_m, rp["v_star"], th, rb.dm, dm_ref, gamma_ref, gamma_ref_dot,
                        rb.gamma_m, L.K_m1, *self._k_dm, *self._k_gm, L.keep_order)
-        (xs, ys), (xm, ym) = rp["xi_star"].tolist(), rp["xi_m"].tolist()
+        (xs, ys), (xm, ym) = xi_star.tolist(), rp["xi_m"].tolist()
         err = dict(xm=xs - xm, ym=ys - ym, dm=dm_ref - rb.dm, gammam=float(o[4]))
         return o[0:4], err
 
     def _carrying(self, meas: Measurement) -> bool:
-        """Touchdown with ``landing.touchdown_carry``: from the first step with both bar ends on
-        their platforms (a carry, once begun, lasts to settling or a go-around)."""
+        """Touchdown with ``landing.touchdown_carry``: from the first step with a bar end on its
+        platform (a carry, once begun, lasts to settling or a go-around)."""
         L = self.L
         if not (L.touchdown_carry and L.settled_mode == "unload"):
             return False
-        return self._hold is not None or (meas.contact is not None and all(meas.contact))
+        return self._hold is not None or (meas.contact is not None and any(meas.contact))
 
     def _robot_carry(self, rp: dict):
         """Robots' commands while they carry the bar: the distance and the line's offset from the
@@ -967,7 +982,7 @@ class FormationController:
             if stage == LANDING:
                 self.swing_lp.reset()
             if stage == TOUCHDOWN:
-                self._z_td0 = None
+                self._z_td = None
         diag = dict(formation=f, bar=bar, potential=pot)
         sway = (self._sway(sway_gain, fdt) if stage in (NAVIGATION, RENDEZVOUS, LANDING, TOUCHDOWN)
                 and sway_gain is not None else None)
@@ -1151,7 +1166,7 @@ class FormationController:
         self._guard_events = go.events
         if go.phase in (lg.GO_AROUND, lg.HOLD) and self.sup.stage == TOUCHDOWN:
             self.sup.go_around(t)
-            self._z_td0 = None
+            self._z_td = None
         return go
 
     def _landing(self, t, q, f, bar, xl, bar_yaw, bar_pitch, rp, stage, dt, meas, sway=None, lost=False):
@@ -1169,15 +1184,16 @@ class FormationController:
         else:
             z_m_dot = self.zm_rate.update(z_m, dt) if p.zm_dot_ff == "filtered" else 0.0
         if stage == TOUCHDOWN:
-            if self._z_td0 is None:
-                self._z_td0 = z_m
-            t_td = self.sup.t_touchdown if self.sup.t_touchdown is not None else t
+            if self._z_td is None:
+                self._z_td = z_m
             floor = L.h_r - L.ramp_depth
-            z_ref = self._z_td0 - L.ramp_rate * (t - t_td)
-            if z_ref > floor:
-                z_ref_dot = -L.ramp_rate
-            else:
-                z_ref, z_ref_dot = floor, 0.0
+            # the ramp (ramp_rate down to the floor); with final_gate it waits while the bar is
+            # misaligned and no end touches yet
+            wait = (go is not None and L.final_gate and go.misalignment.get("allowed", 0.0) > 0.0
+                    and not (meas.contact is not None and any(meas.contact)))
+            z_ref = self._z_td if wait else max(self._z_td - L.ramp_rate * dt, floor)
+            z_ref_dot = (z_ref - self._z_td) / dt if dt > 0.0 else 0.0
+            self._z_td = z_ref
             if go is not None:
                 self.guard.z_ref = z_ref  # a go-around climbs from the pressed reference
         else:
@@ -1278,9 +1294,11 @@ class FormationController:
         theta, theta_dot = rp["theta"], rp["theta_dot"]
         gm_dot = float(rb.J_gamma_m @ meas.qm_dot) if meas.qm_dot is not None else 0.0
         d_t = ns.d_band_error(f.d, *self._d_band)
-        if L.settled_mode == "unload":  # a rigid formation over the robots: d held at settling
+        off = (0.0, 0.0)
+        if L.settled_mode == "unload":  # a rigid formation over the robots: d and x-y offset held
             d_t = self._hold.setdefault("d", f.d) - f.d
-        e = np.array([xi_m[0] - mid[0], xi_m[1] - mid[1], zs - mid[2]])
+            off = self._hold.setdefault("xy", (float(mid[0] - xi_m[0]), float(mid[1] - xi_m[1])))
+        e = np.array([xi_m[0] + off[0] - mid[0], xi_m[1] + off[1] - mid[1], zs - mid[2]])
         g_t = tk.wrap_2pi(rb.gamma_m - f.gamma2) if L.keep_order else tk.wrap_pi(rb.gamma_m - f.gamma2)
         psi_t = [tk.wrap_2pi(theta - q[3]), tk.wrap_2pi(theta - q[7])]
         J = _stack_tasks(0, self._zero8, f.J_d, f.J_gamma1, f.J_gamma2, self._J_mid)

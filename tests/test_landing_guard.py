@@ -158,3 +158,37 @@ def test_lost_platform_in_the_final_descent_goes_around(lost):
     assert out.phase == lg.GO_AROUND
     assert np.diff(z).max() <= L.climb_rate * dt + 1e-12
     assert z[-1] == pytest.approx(H_R + L.go_around_height)
+
+
+def _final_inputs(t: float, z: float, e_xy: float) -> lg.GuardInputs:
+    """The bar z m high (centre), e_xy m beside the robots' midpoint (x), aligned in yaw, no swing."""
+    return lg.GuardInputs(t=t, bar_center=(e_xy, 0.0, z), bar_yaw=math.pi / 2, h_pend=3.87, alpha=0.0,
+                          alpha_dot=0.0, z_m=H_R, robots_mid=(0.0, 0.0), robots_yaw=math.pi / 2)
+
+
+@pytest.mark.parametrize("gate", [True, False])
+def test_final_gate_holds_a_misaligned_bar_and_slows_the_last_centimetres(gate):
+    """Below the clearance the guard's reference descends only while aligned (final_gate), and
+    toward the platform tops no faster than (height above them)/funnel_tau, ≥ final_descent_rate.
+    Pure guard: the bar is where its reference is (perfect tracking), 20 ms steps."""
+    L = LandingParams(final_gate=gate)
+    g = lg.LandingGuard(L, bar_length=2.0)
+    dt, z = 0.02, H_R + 0.4
+    g.start(0.0, z)
+    zs, t = [], 0.0
+    for k in range(1, 200):  # 4 s aligned (5 cm off), then misaligned (15 cm: beyond tol, below the go-around's 25 cm)
+        t = k * dt
+        e = 0.05 if t <= 2.0 else 0.15
+        out = g.update(_final_inputs(t, z, e), dt)
+        assert out.phase == lg.FINAL, out.events
+        rate = (z - out.z_ref) / dt
+        if gate:
+            bound = max((z - H_R) / L.funnel_tau, L.final_descent_rate)
+            assert rate <= bound + 1e-9, f"t={t:.2f}: {rate:.3f} m/s > {bound:.3f} m/s"
+        z = out.z_ref
+        zs.append((t, z))
+    z_at_2 = next(z for t, z in zs if t >= 2.0)
+    if gate:  # held from the misalignment on, above the platform tops
+        assert zs[-1][1] == pytest.approx(z_at_2, abs=1e-12) and z_at_2 > H_R
+    else:  # the descent goes on at max_descent_rate to the platform tops whatever the alignment
+        assert zs[-1][1] == pytest.approx(H_R, abs=1e-12)
