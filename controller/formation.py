@@ -344,6 +344,17 @@ class LandingParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     #: bars accepted 8–10 cm off came to rest 12–14 cm off. False: the descent goes on whatever
     #: the alignment below the clearance (only the go-around thresholds watch it).
     final_gate: bool = True
+    #: final gate: below the clearance the descent speed is ≤ (height above the platform tops)/τ
+    #: (≥ final_descent_rate): from 0.5 m the bar touches at 0.05 m/s ≈ 3 s later (at 0.3 m/s
+    #: before, 1.7 s), and the paper's harness run still settles before 175 s with a 5 cm
+    #: touchdown tolerance (it did not with funnel_tau's 2 s).
+    final_tau: Annotated[float, Meta(gt=0.0, description="final gate: descent speed ≤ (height above the platforms)/τ, s")] = 1.0
+    #: a margin inside touchdown_xy for the final gate (the drift the vehicles' ≈ 0.8 s lag lets
+    #: through, ≈ 5 cm/s × 0.8 s near the platforms in the campaign's turbulence). 0 by default:
+    #: 4 cm scored the same 20/25 as 0 over robustness-xcell's first 25 variants (fewer
+    #: placement failures, more landings that ran out of time), and with a tight touchdown_xy
+    #: (5 cm) it leaves 1 cm that the x-y rows' 0.19/s do not reach before the run's end.
+    final_gate_margin: Annotated[float, Meta(ge=0.0, description="final gate: descend only within touchdown_xy less this, m")] = 0.0
     climb_rate: Annotated[float, Meta(gt=0.0, description="the reference climbs (funnel, go-around) at most this fast, m/s")] = 0.3
     #: 2.5: with touchdown_xy = 0.1 m the final descent is aborted when the bar centre is 0.25 m
     #: off, the half-length of the robots' platforms (0.5 m along the robots' line, along which
@@ -375,6 +386,18 @@ class LandingParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     #: X-Cell v0007). The landing guard still watches the alignment (go-around). False: the
     #: landing law to settling (the earlier behaviour).
     touchdown_carry: bool = True
+    #: τ of a rate-disturbance observer on the x-y rows of the landing law (s, 0 = off): the
+    #: part of the UAV midpoint's measured x-y velocity that the lagged commands do not explain
+    #: (the d-rate observer's construction and its nominal lag controller.d_observer_lag,
+    #: controller/disturbance.py, per axis), subtracted from the x-y rows' rates. The x-y rows'
+    #: slope (≈ 0.19/s, bounded by the swing, see swing_damping) turns a rate error δ of the
+    #: vehicles into an offset δ/0.19: in 8 m/s wind with σ = 1 m/s the bar wandered 0.5–1.6 m
+    #: from the robots' midpoint (median 1.24 m over the landing; 0.56 m with the observer) and
+    #: never came within the 10 cm the final gate needs. Off by default: over the first 25
+    #: variants of robustness-xcell it scored 17 successes against 20 without it (placement
+    #: 11–18 cm in four variants that landed within 10 cm without it), and it did not make the
+    #: 8 m/s robustness-ci variants land (tests/test_landing_guard.py shows what it does take out).
+    xy_observer_tau: Annotated[float, Meta(ge=0.0, description="τ: filter of the landing x-y rate disturbance estimate, s (0 = off)")] = 0.0
     unload_fraction: Annotated[float, Meta(gt=0.0, lt=0.5, description="settled: cable force target, share of the bar weight")] = 0.05
     unload_depth: Annotated[float, Meta(ge=0.0, description="settled: the UAVs go on this far below where their cable went slack, m")] = 0.3
     unload_rate: Annotated[float, Meta(gt=0.0, description="settled: UAV descent rate while unloading, m/s")] = 0.1
@@ -389,7 +412,7 @@ def _law(p: ControllerParams, L: LandingParams) -> tuple[ControllerParams, Landi
         return p, L
     return p.literal(), msgspec.structs.replace(L, swing_damping=0.0, swing_lead=0.0, swing_washout=0.0,
                                                 funnel=False, settled_mode="hold", robot_turn_bound=False,
-                                                touchdown_carry=False)
+                                                touchdown_carry=False, xy_observer_tau=0.0)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -738,6 +761,9 @@ class FormationController:
         self._clipped = False  # a reference was clipped at the floor (the event is raised once)
         self.d_obs = DRateObserver(self.p.d_observer_lag, self.p.d_observer_tau or 1.0)
         self._v_prev: np.ndarray | None = None  # the last navigation command (for the d-rate observer)
+        #: x-y rate observers of the landing rows (LandingParams.xy_observer_tau) and the last landing command
+        self.xy_obs = [DRateObserver(self.p.d_observer_lag, self.L.xy_observer_tau or 1.0) for _ in range(2)]
+        self._v_land: np.ndarray | None = None
         self.path = PlanarPath(path or PlanarPathParams())
         self.sup = Supervisor(self.L, bar_weight)
         self.forces_lp = LowPass(self.p.force_tau)
@@ -1189,7 +1215,7 @@ class FormationController:
             floor = L.h_r - L.ramp_depth
             # the ramp (ramp_rate down to the floor); with final_gate it waits while the bar is
             # misaligned and no end touches yet
-            wait = (go is not None and L.final_gate and go.misalignment.get("allowed", 0.0) > 0.0
+            wait = (go is not None and L.final_gate and not go.misalignment.get("gate", True)
                     and not (meas.contact is not None and any(meas.contact)))
             z_ref = self._z_td if wait else max(self._z_td - L.ramp_rate * dt, floor)
             z_ref_dot = (z_ref - self._z_td) / dt if dt > 0.0 else 0.0
@@ -1223,8 +1249,14 @@ class FormationController:
         if sway is not None:  # [x, y, z, γ2, γ1] -> rows 3, 4, 2, 5, 1
             for row, s in zip((3, 4, 2, 5, 1), sway.tolist()):
                 b[row] += s
+        if L.xy_observer_tau > 0.0 and meas.q_dot is not None:
+            qd = np.asarray(meas.q_dot, float)
+            vc = self._v_land if self._v_land is not None else qd
+            for i, row in ((0, 3), (1, 4)):  # UAV midpoint x, y: ½(q̇_i + q̇_{i+4})
+                b[row] -= self.xy_obs[i].update(dt, 0.5 * (qd[i] + qd[i + 4]), 0.5 * (vc[i] + vc[i + 4]))
         b = np.array(b)
         v, _ = ns.landing_law(J, b, None, None)
+        self._v_land = np.array(v, float)
         ref = [xmx, xmy, float(z_ref)]
         status = dict(
             errors=_errors(d=d_t, gamma1=-bar_pitch, z=e[2], x=e[0], y=e[1], gamma2=g2_t, psi1=psi_t[0], psi2=psi_t[1]),

@@ -52,14 +52,18 @@ accelerates beyond 1 m/s (issue 14). Rate-limited, the descent is at most
 ``max_descent_rate``; near the funnel floor the allowed descent speed shrinks with the
 distance to it, v ≤ (z_ref − z_floor)/``funnel_tau`` (≥ ``final_descent_rate``) so that the
 vehicles' velocity lag (≈ 0.8 s for the X-Cell) does not carry the bar through the floor; in the
-final descent the floor is the platform tops h_r (the bar touches them at ``final_descent_rate``,
-not at ``max_descent_rate``: at 0.3 m/s the vehicles' lag carried it 7 cm down after its
-reference stopped, past the final gate).
+final descent (with ``final_gate``) v ≤ (z_ref − h_r)/``final_tau`` toward the platform tops
+(the bar touches them at ``final_descent_rate``, not at ``max_descent_rate``: at 0.3 m/s the
+vehicles' lag carried it 7 cm down after its reference stopped, past the final gate).
 
 The final gate (``final_gate``). Below h_r + h_c the reference descends only while the bar is
-aligned (h_allow = 0) and holds its height otherwise, and the touchdown ramp waits likewise
-until a bar end touches: the bar comes to rest where it first touches the platforms, so the
-alignment that counts is the one at contact, not the one 0.5 m above.
+aligned (h_allow = 0) with e_xy ≤ tol_xy − ``final_gate_margin`` and holds its height
+otherwise, and the touchdown ramp waits likewise until a bar end touches: the bar comes to rest
+where it first touches the platforms, so the alignment that counts is the one at contact, not
+the one 0.5 m above. The margin (default 0, LandingParams) is for the drift the vehicles' lag
+lets through: near the platforms the bar moved ≈ 5 cm/s relative to the robots in the
+campaign's turbulence, and a reference that stops is followed ≈ 0.8 s later — bars let down at
+9–10 cm came to rest at 10.4–11.5 cm.
 
 The go-around. Once the bar is below h_r + h_c (the final descent) — in ``landing`` and in
 ``touchdown`` — it is aborted when e_xy > k·tol_xy, e_γ > k·tol_γ, A > k·tol_A (k =
@@ -237,7 +241,9 @@ class LandingGuard:
         e_xy, e_yaw, amp = self.misalignment(x, dt)
         h_allow = self.allowed_height(e_xy, e_yaw, amp)
         aligned = h_allow == 0.0 and not lost
-        mis = dict(xy=e_xy, yaw=e_yaw, swing=amp, allowed=h_allow)
+        # the final gate: aligned, and x-y within the tolerance less the drift margin
+        gate = aligned and e_xy <= L.touchdown_xy - L.final_gate_margin
+        mis = dict(xy=e_xy, yaw=e_yaw, swing=amp, allowed=h_allow, gate=gate)
         events: list[tuple[str, str]] = []
         if not L.funnel:
             return GuardOutput(float(x.z_m), math.nan, self.phase, events, mis, lost)
@@ -280,16 +286,17 @@ class LandingGuard:
         elif self.phase == FINAL:  # aligned on entry; the abort thresholds watch it from here
             floor = -math.inf
             # final_gate: descend only while aligned, else hold (a go-around beyond the thresholds)
-            target = float(x.z_m) if aligned or not L.final_gate else z0
+            target = float(x.z_m) if gate or not L.final_gate else z0
         else:  # the funnel bounds the descent; it lifts a bar that is already higher no further
             floor = min(L.h_r + h_allow, max(z0, L.h_r + L.clearance))
             target = max(float(x.z_m), floor)
         if target < z0:
             v = L.max_descent_rate
             # toward the funnel floor, or in the final descent toward the platform tops
-            soft = L.h_r if self.phase == FINAL and L.final_gate else floor
-            if soft < z0 and L.funnel_tau > 0.0:
-                v = min(v, max((z0 - soft) / L.funnel_tau, L.final_descent_rate))
+            if self.phase == FINAL and L.final_gate:
+                v = min(v, max((z0 - L.h_r) / L.final_tau, L.final_descent_rate))
+            elif floor < z0 and L.funnel_tau > 0.0:
+                v = min(v, max((z0 - floor) / L.funnel_tau, L.final_descent_rate))
             z1 = max(target, z0 - v * dt)
         else:
             z1 = min(target, z0 + L.climb_rate * dt)

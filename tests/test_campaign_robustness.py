@@ -14,7 +14,10 @@ variants dragged the bar off the platforms onto the ground after touchdown, or n
 (robots on a line); on the merged issue-14 controller of 2026-12-21 (rendezvous, floor, landing
 guard) the bar never touches the ground or a robot, but in 8 m/s wind with σ = 1 m/s the
 landing never touches down (the bar's x-y error wanders 0.1–2 m; held 1 m above the platforms
-to the end): `completed` and `placement` fail. Hence the strict xfail below — the test runs,
+to the end): `completed` and `placement` fail. Still so with the final gate, the touchdown carry
+and the robots' turn bound of 2026-12-21 evening (all four incomplete, final x-y error
+0.44–1.50 m, one or two go-arounds at 25 cm each; the landing x-y rate observer, off by
+default, halves the error, 0.56 m median, and does not land them either). Hence the strict xfail below — the test runs,
 and turns into a failure (XPASS) as soon as the controller meets the family's criteria, when
 the mark must go. A second test (not xfail) checks that each criterion was scored on real data
 (no failed row, a navigation long enough for the d band, the collision measure, the contact

@@ -169,7 +169,7 @@ def _final_inputs(t: float, z: float, e_xy: float) -> lg.GuardInputs:
 @pytest.mark.parametrize("gate", [True, False])
 def test_final_gate_holds_a_misaligned_bar_and_slows_the_last_centimetres(gate):
     """Below the clearance the guard's reference descends only while aligned (final_gate), and
-    toward the platform tops no faster than (height above them)/funnel_tau, ≥ final_descent_rate.
+    toward the platform tops no faster than (height above them)/final_tau, ≥ final_descent_rate.
     Pure guard: the bar is where its reference is (perfect tracking), 20 ms steps."""
     L = LandingParams(final_gate=gate)
     g = lg.LandingGuard(L, bar_length=2.0)
@@ -183,7 +183,7 @@ def test_final_gate_holds_a_misaligned_bar_and_slows_the_last_centimetres(gate):
         assert out.phase == lg.FINAL, out.events
         rate = (z - out.z_ref) / dt
         if gate:
-            bound = max((z - H_R) / L.funnel_tau, L.final_descent_rate)
+            bound = max((z - H_R) / L.final_tau, L.final_descent_rate)
             assert rate <= bound + 1e-9, f"t={t:.2f}: {rate:.3f} m/s > {bound:.3f} m/s"
         z = out.z_ref
         zs.append((t, z))
@@ -192,3 +192,24 @@ def test_final_gate_holds_a_misaligned_bar_and_slows_the_last_centimetres(gate):
         assert zs[-1][1] == pytest.approx(z_at_2, abs=1e-12) and z_at_2 > H_R
     else:  # the descent goes on at max_descent_rate to the platform tops whatever the alignment
         assert zs[-1][1] == pytest.approx(H_R, abs=1e-12)
+
+
+@pytest.mark.parametrize("tau", [2.0, 0.0])
+def test_xy_rate_observer_takes_a_vehicle_rate_error_out_of_the_landing(tau):
+    """Both UAVs fly 0.06 m/s slower than commanded along +x, as in a steady wind (harness: q̇ =
+    v_c − ṽ). The landing x-y rows' slope k ≈ 0.19/s leaves an offset ≈ ṽ/k ≈ 0.3 m: beyond the
+    10 cm the final gate needs, the bar never touches down. With the x-y rate observer
+    (landing.xy_observer_tau) the offset comes within the touchdown tolerance."""
+    L = LandingParams(xy_observer_tau=tau)
+    v_err = np.array([0.06, 0.0, 0.0, 0.0, 0.06, 0.0, 0.0, 0.0])
+    res = run_harness(landing=L, initial=_high_start(2.0, 0.0), obstacles=None, wind=None, duration=90.0,
+                      command_landing_at=0.0, velocity_error=v_err, stop_after_settled=2.0)
+    t = res["t"]
+    _, exy = _aligned(res, L)
+    late = t > t[-1] - 10.0
+    e_late = float(np.median(exy[late]))
+    if tau > 0.0:  # within the touchdown tolerance (the final gate's 4 cm margin may still hold it)
+        assert e_late < L.touchdown_xy, f"x-y error {e_late:.3f} m with the observer"
+    else:
+        assert res["settled_time"] is None, res["events"]
+        assert e_late > 2.0 * L.touchdown_xy, f"x-y error {e_late:.3f} m: no offset without the observer"
