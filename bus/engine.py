@@ -412,7 +412,7 @@ class Runner:
                 msg = outs.get(topic)
                 if msg is None:
                     if topic not in outs:
-                        raise RuntimeError(f"node {node.name} did not produce its output {topic} at t = {stamp * self.plan.tick}")
+                        raise self._missing(topic, stamp)
                     continue
                 if pub is not None:
                     pub(stamp, msg)
@@ -427,11 +427,15 @@ class Runner:
                 # required at its own stamps; a realtime step that only crossed one (it integrated
                 # several periods) may leave a decimated output out (the node decides on its stamp)
                 if topic not in outs and not stamp % po:
-                    raise RuntimeError(f"node {node.name} did not produce its output {topic} at t = {stamp * self.plan.tick}")
+                    raise self._missing(topic, stamp)
                 continue  # ``{topic: None}``: nothing to publish yet (consumers wait, as for a missing producer)
             if realtime or used(stamp):
                 pub(stamp, msg)
         self._publish_sporadic(outs, stamp)
+
+    def _missing(self, topic: str, stamp: int) -> RuntimeError:
+        """The error of a step whose outputs lack ``topic``, due at ``stamp``."""
+        return RuntimeError(f"node {self.node.name} did not produce its output {topic} at t = {stamp * self.plan.tick}")
 
     def _publish_sporadic(self, outs: dict, stamp: int) -> None:
         spor = self._spor

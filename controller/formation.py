@@ -828,6 +828,8 @@ class FormationController:
         self.swing_lp.tau = landing.swing_washout or 1.0
         self.sway_lp.tau = params.sway_washout or 1.0
         self.d_obs.lag, self.d_obs.tau = self.p.d_observer_lag, self.p.d_observer_tau or 1.0
+        for obs in self.xy_obs:
+            obs.lag, obs.tau = self.p.d_observer_lag, self.L.xy_observer_tau or 1.0
         self._derive()
 
     def command_landing(self, t: float) -> list[tuple[str, str]]:
@@ -919,11 +921,10 @@ class FormationController:
         L = self.L
         rb = rp["rb"]
         dm_ref = self.geom.bar_length if dm_ref is None else dm_ref
-        xi_star = rp["xi_star"]
-        th = ns.robot_tanh(L.K_m2, xi_star, rp["xi_m"])
+        th = ns.robot_tanh(L.K_m2, rp["xi_star"], rp["xi_m"])
         o = _robot_law(rb.J_dm, rb.J_gamma_m, rp["v_star"], th, rb.dm, dm_ref, gamma_ref, gamma_ref_dot,
                        rb.gamma_m, L.K_m1, *self._k_dm, *self._k_gm, L.keep_order)
-        (xs, ys), (xm, ym) = xi_star.tolist(), rp["xi_m"].tolist()
+        (xs, ys), (xm, ym) = rp["xi_star"].tolist(), rp["xi_m"].tolist()
         err = dict(xm=xs - xm, ym=ys - ym, dm=dm_ref - rb.dm, gammam=float(o[4]))
         return o[0:4], err
 

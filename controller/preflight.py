@@ -73,10 +73,6 @@ class PreflightGate:
         what = f"uav {i}: link stage '{last.stage}'" + (f" ({last.detail})" if last.detail else "")
         return what + ("" if r is not None else " [status no longer received]")
 
-    def mission_time(self, t: float) -> float:
-        """Mission time τ = t − t_start (s); 0 before the start."""
-        return 0.0 if self.t_start is None else t - self.t_start
-
     @property
     def waiting(self) -> bool:
         return self.state == "waiting"
