@@ -75,7 +75,13 @@ from barlift.bus.messages import (
 )
 from barlift.bus.node import Node
 from barlift.controller import tasks as tk
-from barlift.controller.formation import ControllerParams, FormationController, LandingParams, Measurement
+from barlift.controller.formation import (
+    ControllerParams,
+    FormationController,
+    LandingParams,
+    Measurement,
+    blend_default,
+)
 from barlift.controller.preflight import PreflightGate
 from barlift.controller.supervisor import FAILSAFE, IDLE, LANDING, NAVIGATION, RENDEZVOUS, SETTLED
 from barlift.sims.paths import PlanarPathParams
@@ -146,7 +152,9 @@ class ControllerNode(Node):
     def __init__(self, name, scenario, params=None):
         super().__init__(name, scenario, params)
         self.cp: ControllerParams = getattr(scenario, "controller", None) or ControllerParams()
-        self.lp: LandingParams = getattr(scenario, "landing", None) or LandingParams()
+        uav = getattr(scenario, "uav", None) or {}
+        self.lp: LandingParams = blend_default(getattr(scenario, "landing", None) or LandingParams(),
+                                               [u.model for u in uav.values()])
         ugv = getattr(scenario, "ugv", None)
         self.path: PlanarPathParams = getattr(ugv, "path", None) or PlanarPathParams()
         self.ugv_a = float(getattr(ugv, "a", 0.15)) if ugv is not None else 0.15

@@ -355,6 +355,18 @@ class LandingParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     #: placement failures, more landings that ran out of time), and with a tight touchdown_xy
     #: (5 cm) it leaves 1 cm that the x-y rows' 0.19/s do not reach before the run's end.
     final_gate_margin: Annotated[float, Meta(ge=0.0, description="final gate: descend only within touchdown_xy less this, m")] = 0.0
+    #: final gate: while the gate is closed (misaligned) and no carry has begun, the reference
+    #: does not merely stop but climbs back (climb_rate) to at least h_r + final_hover above the
+    #: platform tops, and a bar end that touches its platform while the bar is misaligned does not
+    #: start the carry (touchdown_carry): the bar is lifted off again. Reason: a reference frozen a
+    #: few centimetres above the platforms is not a height the bar keeps — the vehicles' heave
+    #: tracking near the platforms is ±5–10 cm (X-Cell), so a bar held 6 cm up touched anyway and
+    #: came to rest where it was (robustness-xcell v0002: gate closed at 10 cm off, reference
+    #: 6 cm above the tops, contact 15 cm off, settled 17.7 cm off). 0.15 m is above that heave
+    #: band and below touchdown_height + the tracking band (the bar stays in the touchdown stage
+    #: and descends again, at final_tau's pace, once aligned). 0 = the reference holds its height
+    #: (the earlier final gate).
+    final_hover: Annotated[float, Meta(ge=0.0, description="final gate: a misaligned bar is lifted to at least this above the platforms, m (0 = hold)")] = 0.15
     climb_rate: Annotated[float, Meta(gt=0.0, description="the reference climbs (funnel, go-around) at most this fast, m/s")] = 0.3
     #: 2.5: with touchdown_xy = 0.1 m the final descent is aborted when the bar centre is 0.25 m
     #: off, the half-length of the robots' platforms (0.5 m along the robots' line, along which
@@ -398,10 +410,57 @@ class LandingParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     #: 11–18 cm in four variants that landed within 10 cm without it), and it did not make the
     #: 8 m/s robustness-ci variants land (tests/test_landing_guard.py shows what it does take out).
     xy_observer_tau: Annotated[float, Meta(ge=0.0, description="τ: filter of the landing x-y rate disturbance estimate, s (0 = off)")] = 0.0
+    #: the robots' line reference in landing and touchdown (until a carry begins): "bar" — the
+    #: paper's law (20), γ_m tracks the bar's yaw (and its filtered rate); "path" — θ* (+π with
+    #: keep_order) and θ̇*, the reference that the bar's yaw row of (20) already tracks. Reason:
+    #: with "bar" two loops chase the same relative angle in series, the robots' line after the
+    #: bar's yaw and the bar's yaw after θ*; with the identified robots (lag θ2/θ6 ≈ 0.23 s, the
+    #: line's turn rate bounded by robot_turn_bound) they oscillated against each other:
+    #: robustness-xcell v0000 after a go-around, robots' spacing 2.25–2.44 m, bar yaw − robots'
+    #: line ± 0.17 rad, period ≈ 5 s, the bar's x-y error ± 0.2 m for the 57 s to the run's end;
+    #: with "path" the same variant settled at 122 s, 1–6 cm off. Both references meet at
+    #: θ* + π once aligned; the final gate still needs the bar's yaw within touchdown_yaw of the
+    #: robots' actual line.
+    robot_line: Literal["bar", "path"] = "path"
+    #: τ_b (s, 0 = off: the paper's rows, on the measured bar centre) of the complementary
+    #: estimate of the bar centre that the landing x-y rows feed back: x̂ = x_s − LP_τb(x_s − x_ℓ),
+    #: x_s the UAVs' midpoint (the suspension), x_ℓ the measured bar centre — the bar's own
+    #: position below 1/τ_b, the suspension's motion above it. Reason: the bar lags the
+    #: suspension through its pendulum (ω0 = √(g/h) ≈ 1.6 rad/s), so rows on x_ℓ are bounded to
+    #: a slope ≈ 0.19/s (see swing_damping), and a rate error δ of the vehicles becomes an offset
+    #: ≈ δ/0.19 (near the platforms the X-Cells fly ± 0.1 m/s off their commands in turbulence:
+    #: placements 10–18 cm off in robustness-xcell). Through x̂ the rows see the suspension
+    #: directly, behind only the vehicles' own velocity lag τ_v (≈ 0.8 s, both vehicles'
+    #: reference models): s(1 + τ_v s) + k has ζ = 1/(2√(k τ_v)) ≈ 0.8 at k = xy_blend_gain =
+    #: 0.5/s; the bar's offset under the suspension (its drag in the wind, the formation's
+    #: geometry) enters through the low-pass, where it is quasi-static, and the swing passes it
+    #: attenuated by 1/√(1 + (ω0 τ_b)²) ≈ 0.16 at τ_b = 4 s (damped by swing_damping). In steady
+    #: state x̂ = x_ℓ: the bar, not the suspension, ends over the robots. None (the default): the
+    #: vehicles' own value (the controller node: :func:`blend_default`) — 4 s for X-Cells, off
+    #: for the quadrotors and the kinematic UAVs. Measured on the quadrotors (robustness-quad's
+    #: first 25 variants) it turned four successes into failures (placements 7.5, 7.5, 6.1 cm →
+    #: 30, 10.1, 10.8 cm and a landing that did not settle): the rows on the quadrotors'
+    #: suspension with its 0.5/s slope did not hold their bar as the X-Cells' (whose own
+    #: response is the 0.8 s lag the slope is derived for); the mechanism is not identified yet.
+    xy_blend_tau: Annotated[float, Meta(ge=0.0, description="τ_b: low-pass of the bar's offset under the suspension in the landing x-y rows, s (0 = off; unset: the vehicles' own, 4 s X-Cell, 0 otherwise)")] | None = None
+    xy_blend_gain: Annotated[float, Meta(gt=0.0, description="slope of the landing x-y rows on the complementary bar estimate, 1/s (saturation k_lx,1 / k_ly,1)")] = 0.5
     unload_fraction: Annotated[float, Meta(gt=0.0, lt=0.5, description="settled: cable force target, share of the bar weight")] = 0.05
     unload_depth: Annotated[float, Meta(ge=0.0, description="settled: the UAVs go on this far below where their cable went slack, m")] = 0.3
     unload_rate: Annotated[float, Meta(gt=0.0, description="settled: UAV descent rate while unloading, m/s")] = 0.1
     settle_break_time: Annotated[float, Meta(gt=0.0, description="settled: a contact below the share this long breaks the settle, s")] = 0.1
+
+
+#: landing.xy_blend_tau (s) of each vehicle model when the scenario leaves it unset (LandingParams)
+BLEND_TAU = {"xcell": 4.0, "quad": 0.0, "kinematic": 0.0}
+
+
+def blend_default(L: LandingParams, models) -> LandingParams:
+    """``L`` with ``xy_blend_tau`` set: as given, or (None) the vehicles' own (``BLEND_TAU``;
+    0 unless every vehicle in ``models`` (UAV model names) has a non-zero one: the smallest)."""
+    if L.xy_blend_tau is not None:
+        return L
+    taus = [BLEND_TAU.get(m, 0.0) for m in models] or [0.0]
+    return msgspec.structs.replace(L, xy_blend_tau=min(taus))
 
 
 def _law(p: ControllerParams, L: LandingParams) -> tuple[ControllerParams, LandingParams]:
@@ -412,7 +471,8 @@ def _law(p: ControllerParams, L: LandingParams) -> tuple[ControllerParams, Landi
         return p, L
     return p.literal(), msgspec.structs.replace(L, swing_damping=0.0, swing_lead=0.0, swing_washout=0.0,
                                                 funnel=False, settled_mode="hold", robot_turn_bound=False,
-                                                touchdown_carry=False, xy_observer_tau=0.0)
+                                                touchdown_carry=False, xy_observer_tau=0.0, final_hover=0.0,
+                                                robot_line="bar", xy_blend_tau=0.0)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -762,6 +822,7 @@ class FormationController:
         self.d_obs = DRateObserver(self.p.d_observer_lag, self.p.d_observer_tau or 1.0)
         self._v_prev: np.ndarray | None = None  # the last navigation command (for the d-rate observer)
         #: x-y rate observers of the landing rows (LandingParams.xy_observer_tau) and the last landing command
+        self.xy_blend = LowPass(self.L.xy_blend_tau or 1.0)  # x_mid − x_bar, low-passed (xy_blend_tau)
         self.xy_obs = [DRateObserver(self.p.d_observer_lag, self.L.xy_observer_tau or 1.0) for _ in range(2)]
         self._v_land: np.ndarray | None = None
         self.path = PlanarPath(path or PlanarPathParams())
@@ -778,6 +839,7 @@ class FormationController:
         self._psi_prev = np.full(2, np.nan)  # last UAV yaw references (NaN: none yet)
         self._z_td: float | None = None  # the touchdown ramp's reference (m)
         self._hold: dict | None = None
+        self._gate_open = True  # the landing guard's final gate at the last step (LandingParams.final_hover)
         self.guard = lg.LandingGuard(self.L, self.geom.bar_length)
         self._rp_last: dict | None = None  # the robots' path state at the last step with robots
         self._guard_events: list[tuple[str, str]] = []
@@ -830,6 +892,7 @@ class FormationController:
         self.d_obs.lag, self.d_obs.tau = self.p.d_observer_lag, self.p.d_observer_tau or 1.0
         for obs in self.xy_obs:
             obs.lag, obs.tau = self.p.d_observer_lag, self.L.xy_observer_tau or 1.0
+        self.xy_blend.tau = self.L.xy_blend_tau or 1.0
         self._derive()
 
     def command_landing(self, t: float) -> list[tuple[str, str]]:
@@ -930,11 +993,15 @@ class FormationController:
 
     def _carrying(self, meas: Measurement) -> bool:
         """Touchdown with ``landing.touchdown_carry``: from the first step with a bar end on its
-        platform (a carry, once begun, lasts to settling or a go-around)."""
+        platform (with ``final_gate`` and ``final_hover``: while the bar is aligned — a misaligned
+        bar is lifted off again); a carry, once begun, lasts to settling or a go-around."""
         L = self.L
         if not (L.touchdown_carry and L.settled_mode == "unload"):
             return False
-        return self._hold is not None or (meas.contact is not None and any(meas.contact))
+        if self._hold is not None:
+            return True
+        aligned = self._gate_open or not (L.final_gate and L.final_hover > 0.0)
+        return aligned and meas.contact is not None and any(meas.contact)
 
     def _robot_carry(self, rp: dict):
         """Robots' commands while they carry the bar: the distance and the line's offset from the
@@ -1008,6 +1075,7 @@ class FormationController:
             self.zm_rate.reset()
             if stage == LANDING:
                 self.swing_lp.reset()
+                self.xy_blend.reset()
             if stage == TOUCHDOWN:
                 self._z_td = None
         diag = dict(formation=f, bar=bar, potential=pot)
@@ -1039,6 +1107,8 @@ class FormationController:
                 v, status, d2 = self._settled(t, q, f, meas, rp, fdt)
                 diag.update(d2)
                 vm, rerr = self._robot_carry(rp)
+            elif L.robot_line == "path":
+                vm, rerr = self._robot_cmd(rp, self._path_gamma(rp), rp["theta_dot"])
             else:
                 vm, rerr = self._robot_cmd(rp, bar_yaw, gdot)
         elif stage == SETTLED and rp is not None:
@@ -1196,6 +1266,22 @@ class FormationController:
             self._z_td = None
         return go
 
+    def _xy_rows(self, q, e, xlx: float, xly: float, dt: float):
+        """((e_x, (k1, k2)), (e_y, (k1, k2))): the errors (m) and tanh gains of the landing x-y
+        rows — the paper's, on the measured bar centre (xlx, xly) m, or with
+        ``landing.xy_blend_tau`` on the complementary bar estimate x̂ = x_s − LP(x_s − x_ℓ) at the
+        slope ``xy_blend_gain`` (saturation k_lx,1, k_ly,1); q (8,) the UAV states, e the paper's
+        errors (m), dt (s) the filter step."""
+        p, L = self.p, self.L
+        if not L.xy_blend_tau:
+            return (e[0], p.k_lx), (e[1], p.k_ly)
+        mx, my = 0.5 * (q[0] + q[4]), 0.5 * (q[1] + q[5])
+        ox, oy = self.xy_blend.update(np.array([mx - xlx, my - xly]), dt).tolist()
+        # x_m − x̂ = e + x_ℓ − x_s + LP(x_s − x_ℓ)
+        ex, ey = e[0] + xlx - mx + ox, e[1] + xly - my + oy
+        return ((ex, (p.k_lx[0], L.xy_blend_gain / p.k_lx[0])),
+                (ey, (p.k_ly[0], L.xy_blend_gain / p.k_ly[0])))
+
     def _landing(self, t, q, f, bar, xl, bar_yaw, bar_pitch, rp, stage, dt, meas, sway=None, lost=False):
         p, L = self.p, self.L
         (xmx, xmy), (xmdx, xmdy) = rp["xi_m"].tolist(), rp["xi_m_dot"].tolist()
@@ -1206,6 +1292,7 @@ class FormationController:
         go = None
         if L.funnel:  # the funnel's rate-bounded reference replaces z_m (and its derivative)
             go = self._guard(t, xl, bar_yaw, bar, meas, rp, z_m, lost, dt)
+            self._gate_open = bool(go.misalignment.get("gate", True))
             stage = self.sup.stage
             z_m, z_m_dot = go.z_ref, go.z_ref_dot
         else:
@@ -1215,10 +1302,14 @@ class FormationController:
                 self._z_td = z_m
             floor = L.h_r - L.ramp_depth
             # the ramp (ramp_rate down to the floor); with final_gate it waits while the bar is
-            # misaligned and no end touches yet
-            wait = (go is not None and L.final_gate and not go.misalignment.get("gate", True)
-                    and not (meas.contact is not None and any(meas.contact)))
-            z_ref = self._z_td if wait else max(self._z_td - L.ramp_rate * dt, floor)
+            # misaligned and no carry has begun, climbing back to the hover height (final_hover)
+            touch = meas.contact is not None and any(meas.contact)
+            wait = (go is not None and L.final_gate and not self._gate_open
+                    and not (self._carrying(meas) if L.final_hover > 0.0 else touch))
+            if wait:
+                z_ref = min(self.guard.hover(self._z_td), self._z_td + L.climb_rate * dt)
+            else:
+                z_ref = max(self._z_td - L.ramp_rate * dt, floor)
             z_ref_dot = (z_ref - self._z_td) / dt if dt > 0.0 else 0.0
             self._z_td = z_ref
             if go is not None:
@@ -1228,6 +1319,7 @@ class FormationController:
         theta, theta_dot = rp["theta"], rp["theta_dot"]
         d_t = ns.d_band_error(f.d, *self._d_band)
         e = [xmx - xlx, xmy - xly, z_ref - zl]
+        (ex, kx), (ey, ky) = self._xy_rows(q, e, xlx, xly, dt)
         if L.keep_order:  # bar end 1 ahead: the bar yaw (end 1 -> end 2) points backward
             g2_t = tk.wrap_2pi(theta + math.pi - bar_yaw)
         else:
@@ -1241,8 +1333,8 @@ class FormationController:
             p.k_d[0] * math.tanh(p.k_d[1] * d_t),
             L.k_gamma1[0] * math.tanh(-L.k_gamma1[1] * bar_pitch),
             z_ref_dot + p.k_lz[0] * math.tanh(p.k_lz[1] * e[2]) - Az,
-            xmdx + p.k_lx[0] * math.tanh(p.k_lx[1] * e[0]) - Ax + sw0,
-            xmdy + p.k_ly[0] * math.tanh(p.k_ly[1] * e[1]) - Ay + sw1,
+            xmdx + kx[0] * math.tanh(kx[1] * ex) - Ax + sw0,
+            xmdy + ky[0] * math.tanh(ky[1] * ey) - Ay + sw1,
             theta_dot + p.k_gamma2[0] * math.tanh(p.k_gamma2[1] * g2_t),
             theta_dot + p.k_psi1[0] * math.tanh(p.k_psi1[1] * psi_t[0]),
             theta_dot + p.k_psi2[0] * math.tanh(p.k_psi2[1] * psi_t[1]),

@@ -58,9 +58,11 @@ vehicles' lag carried it 7 cm down after its reference stopped, past the final g
 
 The final gate (``final_gate``). Below h_r + h_c the reference descends only while the bar is
 aligned (h_allow = 0) with e_xy ≤ tol_xy − ``final_gate_margin`` and holds its height
-otherwise, and the touchdown ramp waits likewise until a bar end touches: the bar comes to rest
-where it first touches the platforms, so the alignment that counts is the one at contact, not
-the one 0.5 m above. The margin (default 0, LandingParams) is for the drift the vehicles' lag
+otherwise (with ``final_hover`` > 0 it climbs back to at least h_r + final_hover: a reference
+frozen a few centimetres above the platforms is not a height the bar keeps, the vehicles' heave
+tracking near them is ±5–10 cm), and the touchdown ramp waits likewise until a bar end touches
+while the bar is aligned: the bar comes to rest where it first touches the platforms, so the
+alignment that counts is the one at contact, not the one 0.5 m above. The margin (default 0, LandingParams) is for the drift the vehicles' lag
 lets through: near the platforms the bar moved ≈ 5 cm/s relative to the robots in the
 campaign's turbulence, and a reference that stops is followed ≈ 0.8 s later — bars let down at
 9–10 cm came to rest at 10.4–11.5 cm.
@@ -213,6 +215,12 @@ class LandingGuard:
               + max(amp - L.touchdown_swing, 0.0))
         return L.clearance + L.funnel_slope * ex
 
+    def hover(self, z0: float) -> float:
+        """Reference target (m) while the final gate is closed: z0 (m) held, or at least the
+        hover height h_r + ``final_hover``."""
+        L = self.L
+        return max(z0, L.h_r + L.final_hover) if L.final_hover > 0.0 else z0
+
     def _abort(self, e_xy: float, e_yaw: float, amp: float, lost: bool, contact: bool) -> str | None:
         L = self.L
         k = L.go_around_factor
@@ -285,8 +293,9 @@ class LandingGuard:
             floor = target
         elif self.phase == FINAL:  # aligned on entry; the abort thresholds watch it from here
             floor = -math.inf
-            # final_gate: descend only while aligned, else hold (a go-around beyond the thresholds)
-            target = float(x.z_m) if gate or not L.final_gate else z0
+            # final_gate: descend only while aligned, else hold, or climb to the hover height
+            # (final_hover; a go-around beyond the thresholds)
+            target = float(x.z_m) if gate or not L.final_gate else self.hover(z0)
         else:  # the funnel bounds the descent; it lifts a bar that is already higher no further
             floor = min(L.h_r + h_allow, max(z0, L.h_r + L.clearance))
             target = max(float(x.z_m), floor)

@@ -174,24 +174,112 @@ def worker_env() -> dict[str, str]:
     return env
 
 
-class _Zygote:
-    """The launcher's end of the worker zygote (``python -m barlift.deploy.worker --zygote``)."""
+class _ForkedZygote:
+    """The part of ``subprocess.Popen`` that :class:`_Zygote` uses (stdin, stdout, wait, kill),
+    for a zygote forked from this process: pid, and the pipes to its stdin and from its stdout."""
 
-    def __init__(self, plan_file: Path, log: Path, pass_fds: tuple[int, ...] = ()):
-        from .worker import set_parent_death_signal
+    def __init__(self, pid: int, stdin_fd: int, stdout_fd: int):
+        self.pid = pid
+        self.stdin = os.fdopen(stdin_fd, "wb")
+        self.stdout = os.fdopen(stdout_fd, "rb")
+        self.returncode: int | None = None
+
+    def poll(self) -> int | None:
+        if self.returncode is None:
+            pid, status = os.waitpid(self.pid, os.WNOHANG)
+            if pid:
+                self.returncode = os.waitstatus_to_exitcode(status)
+        return self.returncode
+
+    def wait(self, timeout: float | None = None) -> int:
+        end = None if timeout is None else time.monotonic() + timeout
+        while self.poll() is None:
+            if end is not None and time.monotonic() > end:
+                raise subprocess.TimeoutExpired("worker zygote", timeout)
+            time.sleep(0.01)
+        return self.returncode
+
+    def kill(self) -> None:
+        if self.returncode is None:
+            try:
+                os.kill(self.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+
+
+def _fork_safe() -> bool:
+    """This process may fork the zygote itself: ``BARLIFT_ZYGOTE`` is not ``exec``, no Python
+    thread runs but this one (no recorder or live-server thread) and every native thread is
+    unnamed (it has the process's own name: OpenBLAS's pools, which its fork handler restarts
+    in the child). A Zenoh runtime names its threads (``app-0``, ``net-0``, ``acc-0``, ...) and
+    keeps them after its session closes: a child forked from a process that ever opened a
+    session inherits a runtime without its threads, and its own sessions never open (a test
+    process that ran a launcher before, a Python program that talks to the bus)."""
+    if os.environ.get("BARLIFT_ZYGOTE", "1") == "exec" or threading.active_count() != 1:
+        return False
+    try:
+        me = Path(f"/proc/self/task/{threading.get_native_id()}/comm").read_text()
+        return all(Path(f"/proc/self/task/{t}/comm").read_text() == me for t in os.listdir("/proc/self/task"))
+    except OSError:
+        return False
+
+
+class _Zygote:
+    """The launcher's end of the worker zygote: forked from the launcher (``fork=True``: the
+    modules it already imported are the zygote's, no second interpreter start-up and import),
+    or ``python -m barlift.deploy.worker --zygote`` (see :mod:`barlift.deploy.worker`)."""
+
+    def __init__(self, plan_file: Path, log: Path, pass_fds: tuple[int, ...] = (), fork: bool = False):
+        from .worker import exit_forked, set_parent_death_signal, zygote_main
 
         self.log = open(log, "wb")  # noqa: SIM115 - closed in close()
-        self.p = subprocess.Popen(
-            [sys.executable, "-m", "barlift.deploy.worker", "--zygote", str(plan_file)],
-            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self.log, preexec_fn=set_parent_death_signal,
-            env=worker_env(), pass_fds=pass_fds,
-        )
+        if fork:
+            self.p = self._fork(plan_file, zygote_main, exit_forked)
+        else:
+            self.p = subprocess.Popen(
+                [sys.executable, "-m", "barlift.deploy.worker", "--zygote", str(plan_file)],
+                stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self.log, preexec_fn=set_parent_death_signal,
+                env=worker_env(), pass_fds=pass_fds,
+            )
         self.children: dict[str, _ZygoteChild] = {}
         self.by_pid: dict[int, _ZygoteChild] = {}
         self.dead = False
         self.lock = threading.Condition()
         self.reader = threading.Thread(target=self._read, name="barlift-zygote", daemon=True)
         self.reader.start()
+
+    def _fork(self, plan_file: Path, zygote_main, exit_forked) -> _ForkedZygote:
+        """Fork the zygote: its stdin and stdout are pipes from and to this process, its stderr
+        the log; it runs :func:`barlift.deploy.worker.zygote_main` and leaves with ``os._exit``
+        (no atexit handler, finaliser or buffered file of this process runs in it)."""
+        in_r, in_w = os.pipe()
+        out_r, out_w = os.pipe()
+        sys.stdout.flush()
+        sys.stderr.flush()
+        pid = os.fork()
+        if pid == 0:  # the zygote
+
+            def body() -> int:
+                os.dup2(in_r, 0)
+                os.dup2(out_w, 1)
+                os.dup2(self.log.fileno(), 2)
+                for fd in (in_r, in_w, out_r, out_w):
+                    os.close(fd)
+                # the standard streams on fds 0-2 (this process's may be replaced, e.g. by a
+                # test runner's capture)
+                sys.stdin = open(0, closefd=False)  # noqa: SIM115
+                sys.stdout = open(1, "w", closefd=False)  # noqa: SIM115
+                sys.stderr = open(2, "w", closefd=False)  # noqa: SIM115
+                signal.signal(signal.SIGTERM, signal.SIG_DFL)
+                print(f"worker zygote forked from the launcher (pid {os.getppid()})", file=sys.stderr, flush=True)
+                for k in _WORKER_THREADS:  # what worker_env gives an exec'd zygote
+                    os.environ.setdefault(k, "1")
+                return zygote_main(str(plan_file))
+
+            exit_forked(body)
+        os.close(in_r)
+        os.close(out_w)
+        return _ForkedZygote(pid, in_w, out_r)
 
     def _read(self) -> None:
         for raw in self.p.stdout:
@@ -393,14 +481,22 @@ class Launcher:
             for s in old:
                 signal.signal(s, self._request_stop)
         shm_before = _shm_segments()
-        self._open_recorder()
         t_wall0 = time.time()
+        # multi-process: the plan and the worker zygote first, forked while this process has
+        # one thread and no file of the run open (_MultiProcessRun)
+        mp = None if self._in_process() else _MultiProcessRun(self)
+        try:
+            self._open_recorder()
+        except BaseException:
+            if mp is not None:
+                mp.close()
+            raise
         res = None
         try:
-            if self._in_process():
+            if mp is None:
                 res = self._run_inproc()
             else:
-                res = self._run_multiprocess()
+                res = self._run_multiprocess(mp)
         finally:
             outcome.conclude(self, res)  # decides the outcome, records it, closes the recorder
             self._close_live()
@@ -490,8 +586,7 @@ class Launcher:
             if self.recorder is not None:
                 self.recorder.put("run/events", stamp, codec.encode(ev))
 
-    def _run_multiprocess(self) -> RunResult:
-        run = _MultiProcessRun(self)
+    def _run_multiprocess(self, run: _MultiProcessRun) -> RunResult:
         try:
             res = run.execute()
         finally:
@@ -554,12 +649,18 @@ class _MultiProcessRun:
         self.shm_bus = bus_for_run(sc.deploy.bus, launcher.mode, launcher.plan, launcher.procs)
         self.fds = tuple(self.shm_bus.fds()) if self.shm_bus is not None else ()
         launcher.data_path = "shm" if self.shm_bus is not None else "zenoh"
+        self.plan_file = self.write_plan()
+        if self.workers and os.environ.get("BARLIFT_ZYGOTE", "1") != "0" and _fork_safe():
+            # the zygote forked from here: it preloads (builds the nodes, loads their compiled
+            # code) while this process opens the recorder and the bus (no second interpreter)
+            self.log_dir.mkdir(parents=True, exist_ok=True)
+            self.zygote = _Zygote(self.plan_file, self.log_dir / "zygote.log", self.fds, fork=True)
 
     def execute(self) -> RunResult:
+        self.rec = self.L.recorder
         self.open_bus()
         self.start_local_engine()
-        plan_file = self.write_plan()
-        failed = self.start_processes(plan_file) or self.wait_ready()
+        failed = self.start_processes(self.plan_file) or self.wait_ready()
         if failed is not None:
             return failed
         self.go()
@@ -727,12 +828,14 @@ class _MultiProcessRun:
         return plan_file
 
     def start_processes(self, plan_file: Path) -> RunResult | None:
-        """Start one worker per process (forked by one zygote that imports and compiles once;
-        BARLIFT_ZYGOTE=0: one fresh interpreter per worker). A failure result, or None."""
+        """Start one worker per process (forked by one zygote that imports and compiles once:
+        forked from this process at the run's start when that is safe (:func:`_fork_safe`), else
+        and with BARLIFT_ZYGOTE=exec started as an interpreter of its own; BARLIFT_ZYGOTE=0: one
+        fresh interpreter per worker). A failure result, or None."""
         from .worker import set_parent_death_signal
 
         self.log_dir.mkdir(parents=True, exist_ok=True)
-        if self.workers and os.environ.get("BARLIFT_ZYGOTE", "1") != "0":
+        if self.workers and os.environ.get("BARLIFT_ZYGOTE", "1") != "0" and self.zygote is None:
             self.zygote = _Zygote(plan_file, self.log_dir / "zygote.log", self.fds)
         for proc in self.workers:
             log = self.logs[proc] = self.log_dir / f"{proc}.log"

@@ -10,8 +10,10 @@ the launcher sees a node stuck in its step. A lost launcher (its liveliness toke
 ends the worker; Ctrl-C or SIGTERM aborts it; in realtime, ``_ctl/lost`` from the launcher
 reports a lost node to its nodes (the controller's failsafe).
 
-Zygote (``python -m barlift.deploy.worker --zygote PLAN.json``, what the launcher starts): one
-process imports barlift, numpy, scipy, numba and Zenoh once, loads or compiles every node's numba
+Zygote (:func:`zygote_main`; what the launcher forks from itself when its process has no other thread
+and never opened a Zenoh session, else ``python -m barlift.deploy.worker --zygote PLAN.json``,
+and always with ``BARLIFT_ZYGOTE=exec``): one process with barlift, numpy, scipy, numba and
+Zenoh imported once (forked: the launcher's own imports), loads or compiles every node's numba
 code (``warmup``) and the payload's initial load, then forks one worker per process the launcher
 asks for (stdin: ``PROCESS<TAB>LOG`` lines; stdout: ``pid PROCESS PID`` and ``exit PID STATUS``
 lines). A forked worker runs exactly :func:`run_worker`, with the modules and compiled code
@@ -30,6 +32,7 @@ import sys
 import threading
 import time
 import traceback
+from typing import NoReturn
 
 import msgspec
 import zenoh
@@ -250,8 +253,8 @@ def _fork_worker(plan_doc: dict, proc: str, log: str) -> int:
     pid = os.fork()
     if pid:
         return pid
-    rc = 2
-    try:
+
+    def body() -> int:
         fd = os.open(log, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
         os.dup2(fd, 1)
         os.dup2(fd, 2)
@@ -262,12 +265,23 @@ def _fork_worker(plan_doc: dict, proc: str, log: str) -> int:
         signal.signal(signal.SIGCHLD, signal.SIG_DFL)
         set_parent_death_signal()
         if os.getppid() != zygote:  # the zygote died before the death signal was armed
-            os._exit(3)
+            return 3
         _switch_interval()
-        rc = run_worker(plan_doc, proc)
+        return run_worker(plan_doc, proc)
+
+    exit_forked(body)
+
+
+def exit_forked(body) -> NoReturn:
+    """In a forked child: run ``body()`` (it returns the exit status), report anything it
+    raises on stderr, flush the standard streams and leave with ``os._exit`` — never running the
+    parent's code after the fork (its ``finally`` blocks, atexit handlers, finalisers)."""
+    rc = 2
+    try:
+        rc = body()
     except SystemExit as e:
         rc = e.code if isinstance(e.code, int) else 1
-    except BaseException:  # noqa: BLE001 - report anything, then leave without running the zygote's code
+    except BaseException:  # noqa: BLE001 - report anything, then leave
         traceback.print_exc()
         rc = 2
     finally:

@@ -78,7 +78,8 @@ h (µs)   stable    period err   mean F_z     energy drift, no      driven force
 =======  ========  ===========  ===========  ====================  ============
 
 Energy and force errors are first order in h, as expected. ``inner_dt`` = 100 µs (10 inner
-steps per 1 ms exchange) is the default: 2.6× below the stability limit, so a stiffer choice
+steps per 1 ms exchange) is the explicit scheme's step (the default scheme is the implicit one,
+below): 2.6× below the stability limit, so a stiffer choice
 (bar, contact, more or lighter cable masses) keeps a margin, with every figure above converged
 to < 1e-3. The kernel integrates in a structure-of-arrays work buffer (one row per coordinate,
 the attachment point as slot 0 of each chain) so that its link and mass loops vectorise; it runs
@@ -155,39 +156,41 @@ scheme, h       period err  mean F_z     energy drift, no      bounce ζ  driven
 explicit 0.1    —           —            8.0e-5                8.7e-4    —
 implicit 0.1    2.9e-8      −9.9e-7      8.2e-5                1.8e-3    3.4e-3
 implicit 0.25   −4.3e-7     −2.2e-6      2.0e-4                3.3e-3    8.4e-3
-implicit 0.5    −1.2e-6     −3.5e-6      4.0e-4                5.6e-3    1.6e-2
-**implicit 1**  −2.9e-6     −5.0e-6      8.0e-4                1.0e-2    3.0e-2
+**implicit 0.5** −1.2e-6    −3.5e-6      4.0e-4                5.6e-3    1.6e-2
+implicit 1      −2.9e-6     −5.0e-6      8.0e-4                1.0e-2    3.0e-2
 implicit 2      −6.4e-6     −5.8e-6      1.6e-3                2.0e-2    5.1e-2
 ==============  ==========  ===========  ====================  ========  ============
 
-==============  ===================  ===================  ==========  ==========
-paper run,      largest deviation    largest deviation    touchdown,  final bar
-scheme, h       to touchdown (mm)    whole run (mm)       settled (s) x-y err (m)
-==============  ===================  ===================  ==========  ==========
-explicit 0.1    —                    —                    164.96,     0.07490
-                                                          167.88
-explicit 0.05   0.04                 0.29                 same        0.07489
-implicit 0.1    0.17                 1.6                  same        0.07498
-implicit 0.25   0.24                 4.8                  same        0.07511
-implicit 0.5    0.43                 20                   +0.02 s     0.07471
-implicit 1      0.83                 20                   +0.02 s     0.07509
-==============  ===================  ===================  ==========  ==========
+==============  ==========  ==========  ==========  =========  ==========  ============
+paper run,      max dev     max dev     max dev     bar dev    touchdown,  final bar
+scheme, h       UAV 1 (mm)  UAV 2 (mm)  bar (mm)    to touch-  settled     x-y err (m)
+                                                    down (mm)  (s)
+==============  ==========  ==========  ==========  =========  ==========  ============
+explicit 0.1    —           —           —           —          162.76,     0.02526
+                                                               166.16
+explicit 0.05   0.017       0.012       0.023       0.022      same        0.02528
+implicit 0.1    0.10        0.17        0.18        0.17       166.18      0.02523
+implicit 0.25   4.7         4.4         0.62        0.24       same        0.02520
+**implicit      4.6         4.6         1.0         0.34       same        0.02505
+0.5**
+implicit 1      14          13          2.1         0.52       166.14      0.02493
+==============  ==========  ==========  ==========  =========  ==========  ============
 
-(h in ms; the switch is at 135.02 s in every run.) Period and mean force are exact to < 1e-5
-at every step (the equilibria are the model's). The bounce damping is ζ_phys + ln(1 + ω²h²)/(2ωh)
-≈ 8.7e-4 + ωh/2, as backward Euler predicts (``tests/test_payload.py``). In the paper run every
-step keeps the switch at 135.02 s and the trajectories within 0.9 mm up to touchdown. Touchdown
-is decided by a threshold crossing that the reference passes with an 11 µm margin (the bar
-centre's x-y distance to the robots' midpoint is 0.099989 m at 164.96 s against the 0.10 m
-rule); from 0.5 ms the implicit run is still 4–23 µm above the threshold at that sample and
-declares touchdown one controller sample (20 ms) later, so it settles 20 ms later and the UAVs'
-closing manoeuvre starts 20 ms later: hence the whole-run deviation of 2 cm. The final bar error
-moves by ≤ 0.2 mm (7.47–7.51 cm against 7.49 cm) at every step. ``integrator = "explicit"``
-stays the default so that the paper scenario's figures stay as documented; ``"implicit"`` with
-``inner_dt`` = 1 ms needs ≈3.7× less kernel time for the payload physics (a step costs 2.6–2.8
-explicit steps, and there are 10× fewer of them; the payload node's step time in the paper run,
-which also builds its messages, 1.8× less) and is the choice where those 20 ms do not matter
-(campaigns, faster-than-real-time runs).
+(h in ms; ``python bench/payload.py --study --paper DIR``, 2026-12-22, the paper scenario with
+the landing of that day; the switch is at 134.18 s and touchdown at 162.76 s in every run.)
+Period and mean force are exact to < 1e-5 at every step (the equilibria are the model's). The
+bounce damping is ζ_phys + ln(1 + ω²h²)/(2ωh) ≈ 8.7e-4 + ωh/2, as backward Euler predicts
+(``tests/test_payload.py``). "max dev" is the largest distance from the explicit 0.1 ms run at
+the same stamps over the whole run, "bar dev to touchdown" the bar centre's up to 0.1 s before
+touchdown. Up to touchdown every step keeps the bar within 0.6 mm; the UAVs' larger whole-run
+figures come after it, while they unload their cables (a force-driven descent). At 0.1 and
+1 ms ``settled`` (each end ≥ 40 % of the weight for 1 s) is declared one 20 ms controller sample
+later or earlier; at 0.25 and 0.5 ms every stage time is the reference's. The default is
+``integrator = "implicit"``, ``inner_dt`` = 0.5 ms: the paper run's stage times unchanged and
+every trajectory within 5 mm of the explicit 100 µs reference, for ≈ 2.3× less wall time of the
+whole in-process paper run than the explicit scheme (12.8 s against 28.7 s for the loop, the
+study's runs side by side on one loaded machine); the explicit scheme stays selectable
+(``integrator = "explicit"``, ``inner_dt`` ≤ 0.9 × 263 µs).
 
 Units SI, world frame ENU (z up). Cables are indexed c = 0, 1 in arrays (UAV 1, UAV 2); robot
 platforms j = 0, 1 (robot 1, robot 2). Bar end c is the last mass of cable c.
@@ -266,10 +269,10 @@ class PayloadParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
             "chain's top mode (inner_dt <= 0.9 x 263 us); 'implicit' linearly implicit Euler on the stiff "
             "axial link and contact terms, limited by the cables' transverse modes (see sims/payload.py)"
         ),
-    ] = "explicit"
+    ] = "implicit"
     inner_dt: Annotated[
         float, Meta(gt=0.0, le=0.001, description="inner integration step, s (see sims/payload.py docstring)")
-    ] = 1.0e-4
+    ] = 5.0e-4
     cables_period: Annotated[
         float, Meta(gt=0.0, description="period of the decimated payload/cables output, s")
     ] = 0.1

@@ -244,8 +244,9 @@ def test_landing_swing_damping_closed_loop(c):
     σ ≈ ζω0 + (c − k)/2 — the measured-bar loop alone removes k/2 of the bar's own damping, c = 1/s
     adds ≈ 0.4/s. The bar settles on the robots either way, within the touchdown tolerance. (The
     paper's height reference, ``funnel = false``: the landing guard would hold the undamped bar,
-    c = 0, above the platforms until its swing is within ``touchdown_swing``.)"""
-    lp = LandingParams(swing_damping=c, swing_washout=4.0 if c else 0.0, funnel=False)
+    c = 0, above the platforms until its swing is within ``touchdown_swing``; the paper's x-y
+    rows on the measured bar, ``xy_blend_tau = 0``.)"""
+    lp = LandingParams(swing_damping=c, swing_washout=4.0 if c else 0.0, funnel=False, xy_blend_tau=0.0)
     bp = HangingBarParams(swing="coupled")
     r = run_harness(_cp(a_l_gain=0.0), lp, bar=bp, duration=30.0, dt=DT, obstacles=None, wind=None,
                     initial=_landing_start())
@@ -265,3 +266,28 @@ def test_landing_swing_damping_closed_loop(c):
     assert sigma == pytest.approx(bp.zeta * w0 + (c - k) / 2, rel=0.3)
     assert r["settled_time"] is not None
     assert np.hypot(*(r["bar_center"][-1, :2] - r["robot_mid"][-1])) < L.touchdown_xy
+
+
+def test_landing_xy_rows_on_the_complementary_bar_estimate():
+    """The same landing (coupled swing, c = 1/s) with the x-y rows on the complementary estimate
+    x̂ = x_s − LP_τb(x_s − x_ℓ) (``landing.xy_blend_tau``): the rows see the suspension itself, at
+    the slope k_b = xy_blend_gain = 0.5/s instead of the bar-limited 0.19/s, so from 3 m beside
+    the robots the bar is within the touchdown tolerance after 10 s (the paper's rows: ≈ 0.5 m
+    off then); the swing stays damped (it enters the rows only through the low-pass, attenuated
+    1/√(1 + (ω0 τb)²) ≈ 0.16), and in steady state x̂ = x_ℓ: the bar ends over the robots."""
+    res = {}
+    for tau in (0.0, 4.0):
+        lp = LandingParams(swing_damping=1.0, swing_washout=4.0, funnel=False, xy_blend_tau=tau)
+        r = run_harness(_cp(a_l_gain=0.0), lp, bar=HangingBarParams(swing="coupled"), duration=30.0, dt=DT,
+                        obstacles=None, wind=None, initial=_landing_start())
+        bc, mid = r["bar_center"], r["robot_mid"]
+        e = np.hypot(bc[:, 0] - mid[:, 0], bc[:, 1] - mid[:, 1])
+        t, a = r["t"], r["alpha"]
+        late = (t > 12.0) & (t < 24.0)
+        res[tau] = (float(e[int(round(10.0 / DT))]), float(np.max(np.abs(a[late] - a[late].mean()))), r)
+    e_paper, _, _ = res[0.0]
+    e_blend, swing_blend, r = res[4.0]
+    assert e_paper > 3.0 * L.touchdown_xy, e_paper
+    assert e_blend < L.touchdown_xy, e_blend
+    assert swing_blend < 0.01, swing_blend  # rad: the swing from the 3 m approach decayed
+    assert r["settled_time"] is not None

@@ -22,7 +22,7 @@ import pytest
 
 from barlift.bus.messages import RunEvent
 from barlift.controller import landing as lg
-from barlift.controller.formation import LandingParams
+from barlift.controller.formation import ControllerParams, LandingParams
 from barlift.controller.harness import HangingBarParams, paper_initial_state, run_harness
 from barlift.deploy.outcome import decide
 
@@ -166,12 +166,14 @@ def _final_inputs(t: float, z: float, e_xy: float) -> lg.GuardInputs:
                           alpha_dot=0.0, z_m=H_R, robots_mid=(0.0, 0.0), robots_yaw=math.pi / 2)
 
 
-@pytest.mark.parametrize("gate", [True, False])
-def test_final_gate_holds_a_misaligned_bar_and_slows_the_last_centimetres(gate):
+@pytest.mark.parametrize(("gate", "hover"), [(True, 0.15), (True, 0.0), (False, 0.15)])
+def test_final_gate_holds_a_misaligned_bar_and_slows_the_last_centimetres(gate, hover):
     """Below the clearance the guard's reference descends only while aligned (final_gate), and
-    toward the platform tops no faster than (height above them)/final_tau, ≥ final_descent_rate.
-    Pure guard: the bar is where its reference is (perfect tracking), 20 ms steps."""
-    L = LandingParams(final_gate=gate)
+    toward the platform tops no faster than (height above them)/final_tau, ≥ final_descent_rate;
+    misaligned, it holds its height (final_hover = 0) or climbs, no faster than climb_rate, to
+    h_r + final_hover and no higher. Pure guard: the bar is where its reference is (perfect
+    tracking), 20 ms steps."""
+    L = LandingParams(final_gate=gate, final_hover=hover)
     g = lg.LandingGuard(L, bar_length=2.0)
     dt, z = 0.02, H_R + 0.4
     g.start(0.0, z)
@@ -185,10 +187,14 @@ def test_final_gate_holds_a_misaligned_bar_and_slows_the_last_centimetres(gate):
         if gate:
             bound = max((z - H_R) / L.final_tau, L.final_descent_rate)
             assert rate <= bound + 1e-9, f"t={t:.2f}: {rate:.3f} m/s > {bound:.3f} m/s"
+            assert -rate <= L.climb_rate + 1e-9, f"t={t:.2f}: climbs at {-rate:.3f} m/s"
         z = out.z_ref
         zs.append((t, z))
     z_at_2 = next(z for t, z in zs if t >= 2.0)
-    if gate:  # held from the misalignment on, above the platform tops
+    if gate and hover > 0.0:  # lifted from its height at the misalignment to the hover height
+        assert z_at_2 < H_R + hover  # 2 s aligned from 0.4 m above: ≈ 5 cm above the tops
+        assert zs[-1][1] == pytest.approx(H_R + hover, abs=1e-12)
+    elif gate:  # held from the misalignment on, above the platform tops
         assert zs[-1][1] == pytest.approx(z_at_2, abs=1e-12) and z_at_2 > H_R
     else:  # the descent goes on at max_descent_rate to the platform tops whatever the alignment
         assert zs[-1][1] == pytest.approx(H_R, abs=1e-12)
@@ -197,10 +203,11 @@ def test_final_gate_holds_a_misaligned_bar_and_slows_the_last_centimetres(gate):
 @pytest.mark.parametrize("tau", [2.0, 0.0])
 def test_xy_rate_observer_takes_a_vehicle_rate_error_out_of_the_landing(tau):
     """Both UAVs fly 0.06 m/s slower than commanded along +x, as in a steady wind (harness: q̇ =
-    v_c − ṽ). The landing x-y rows' slope k ≈ 0.19/s leaves an offset ≈ ṽ/k ≈ 0.3 m: beyond the
-    10 cm the final gate needs, the bar never touches down. With the x-y rate observer
-    (landing.xy_observer_tau) the offset comes within the touchdown tolerance."""
-    L = LandingParams(xy_observer_tau=tau)
+    v_c − ṽ). The paper's landing x-y rows (on the measured bar, xy_blend_tau = 0) have the
+    slope k ≈ 0.19/s and leave an offset ≈ ṽ/k ≈ 0.3 m: beyond the 10 cm the final gate needs,
+    the bar never touches down. With the x-y rate observer (landing.xy_observer_tau) the offset
+    comes within the touchdown tolerance."""
+    L = LandingParams(xy_observer_tau=tau, xy_blend_tau=0.0)
     v_err = np.array([0.06, 0.0, 0.0, 0.0, 0.06, 0.0, 0.0, 0.0])
     res = run_harness(landing=L, initial=_high_start(2.0, 0.0), obstacles=None, wind=None, duration=90.0,
                       command_landing_at=0.0, velocity_error=v_err, stop_after_settled=2.0)
@@ -213,3 +220,35 @@ def test_xy_rate_observer_takes_a_vehicle_rate_error_out_of_the_landing(tau):
     else:
         assert res["settled_time"] is None, res["events"]
         assert e_late > 2.0 * L.touchdown_xy, f"x-y error {e_late:.3f} m: no offset without the observer"
+
+
+def test_complementary_bar_estimate_is_the_vehicles_own_default():
+    """landing.xy_blend_tau unset: 4 s with X-Cells, off with quadrotors, kinematic UAVs or a mix
+    (the smallest); a value the scenario gives is kept, and the paper's law turns it off."""
+    from barlift.controller.formation import ControllerParams as CP
+    from barlift.controller.formation import _law, blend_default
+
+    assert blend_default(LandingParams(), ["xcell", "xcell"]).xy_blend_tau == 4.0
+    assert blend_default(LandingParams(), ["quad", "quad"]).xy_blend_tau == 0.0
+    assert blend_default(LandingParams(), ["xcell", "quad"]).xy_blend_tau == 0.0
+    assert blend_default(LandingParams(), ["kinematic"]).xy_blend_tau == 0.0
+    assert blend_default(LandingParams(xy_blend_tau=2.0), ["quad"]).xy_blend_tau == 2.0
+    assert _law(CP(law="paper"), LandingParams(xy_blend_tau=4.0))[1].xy_blend_tau == 0.0
+
+
+def test_complementary_bar_estimate_shrinks_a_vehicle_rate_error_offset():
+    """The same 0.06 m/s rate error with the x-y rows on the complementary bar estimate
+    (landing.xy_blend_tau): their slope is k_b = xy_blend_gain, so the steady offset is the
+    e with k_1 tanh(k_b e / k_1) = ṽ: 0.12 m for k_1 = 0.5 m/s, k_b = 0.5/s (0.33 m on the
+    paper's rows) — the bar ends over where the rows put the suspension, x̂ = x_ℓ."""
+    L = LandingParams(xy_blend_tau=4.0)  # the X-Cells' (blend_default)
+    v = 0.06
+    v_err = np.array([v, 0.0, 0.0, 0.0, v, 0.0, 0.0, 0.0])
+    res = run_harness(landing=L, initial=_high_start(2.0, 0.0), obstacles=None, wind=None, duration=60.0,
+                      command_landing_at=0.0, velocity_error=v_err, stop_after_settled=2.0)
+    t = res["t"]
+    _, exy = _aligned(res, L)
+    k1 = ControllerParams().k_lx[0]  # the rows' saturation (the harness's defaults)
+    expect = math.atanh(v / k1) * k1 / L.xy_blend_gain
+    e_late = float(np.median(exy[t > t[-1] - 10.0]))
+    assert e_late == pytest.approx(expect, rel=0.1), (e_late, expect)

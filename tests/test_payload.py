@@ -22,9 +22,9 @@ QUIET = dict(spring_damping=0.0, bar_damping_ratio=0.0, air_friction=0.0, cable_
              bar_drag_coefficient=0.0)
 
 
-#: the two integrators the physics checks run with: the explicit scheme at its default step and
-#: the linearly implicit one at the 1 ms exchange period (one inner step per exchange)
-SCHEMES = {"explicit": {}, "implicit": {"integrator": "implicit", "inner_dt": 1e-3}}
+#: the two integrators the physics checks run with: the explicit scheme at its 100 µs step and
+#: the linearly implicit one (the default) at the 1 ms exchange period (one inner step per exchange)
+SCHEMES = {"explicit": {"integrator": "explicit", "inner_dt": 1e-4}, "implicit": {"integrator": "implicit", "inner_dt": 1e-3}}
 
 
 def make(scheme: str = "explicit", **kw) -> Payload:

@@ -185,4 +185,4 @@ def test_integrator_from_the_scenario():
     with pytest.raises(ScenarioError, match="payload.integrator"):
         from_dict({"uav": uav, "payload": {"integrator": "rk4"}})
     with pytest.raises(ValueError, match="payload.inner_dt"):
-        PayloadNode("payload", from_dict({"uav": uav, "payload": {"inner_dt": 1e-3}}), {})
+        PayloadNode("payload", from_dict({"uav": uav, "payload": {"integrator": "explicit", "inner_dt": 1e-3}}), {})
