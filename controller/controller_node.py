@@ -143,6 +143,20 @@ def geometry_from_scenario(scenario) -> tuple[tk.Geometry, float]:
     return tk.Geometry(float(lB), float(lC), off, cp.lam), float(mass) * float(g)
 
 
+def flown_models(scenario) -> list[str]:
+    """The UAV models that barlift's own adaptation stages fly (nodes autopilot1/2 of kind
+    ``autopilot`` enabled), for :func:`~barlift.controller.formation.blend_default`; a vehicle
+    flown by anything else (an ArduPilot link) counts as ``"external"``."""
+    uav = getattr(scenario, "uav", None) or {}
+    nodes = getattr(scenario, "nodes", None) or {}
+    out = []
+    for k, u in sorted(uav.items()):
+        spec = nodes.get(f"autopilot{k}")
+        own = spec is None or (spec.enabled and spec.kind == "autopilot")
+        out.append(u.model if own else "external")
+    return out
+
+
 class ControllerNode(Node):
     """Formation controller node (kind ``formation``)."""
 
@@ -152,9 +166,8 @@ class ControllerNode(Node):
     def __init__(self, name, scenario, params=None):
         super().__init__(name, scenario, params)
         self.cp: ControllerParams = getattr(scenario, "controller", None) or ControllerParams()
-        uav = getattr(scenario, "uav", None) or {}
         self.lp: LandingParams = blend_default(getattr(scenario, "landing", None) or LandingParams(),
-                                               [u.model for u in uav.values()])
+                                               flown_models(scenario))
         ugv = getattr(scenario, "ugv", None)
         self.path: PlanarPathParams = getattr(ugv, "path", None) or PlanarPathParams()
         self.ugv_a = float(getattr(ugv, "a", 0.15)) if ugv is not None else 0.15

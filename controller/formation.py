@@ -52,6 +52,11 @@ extra terms of the law off at once, README "Terms beyond the paper's law"):
   cables (lateral and longitudinal swing, torsion, bounce, pitching); the term gives ≈ (c − k)/2
   back. With kinematic UAVs and the real payload the paper's law alone lets these swings grow
   until the cables go slack (issue 6).
+- ``landing.final_hover`` [0.15 m; 0 = hold], ``landing.robot_line`` ["path"; "bar" = paper],
+  ``landing.xy_blend_tau`` / ``xy_blend_gain`` [the vehicles' own: 4 s for X-Cells, off
+  otherwise (:func:`blend_default`); 0.5/s]: a misaligned bar lifted to a hover height in the
+  final descent, the robots' line on θ* in landing, the landing x-y rows on a complementary
+  bar estimate (LandingParams gives each one's reason and measurement).
 - ``controller.d_margin`` [0.25 m; 0 = paper]: the d task acts outside [d_min + margin,
   d_max − margin], so that vehicles lagging their commands keep the real d inside the band.
 - ``controller.rendezvous``, ``controller.floor``, ``controller.trajectory.end``: the rendezvous
@@ -436,8 +441,9 @@ class LandingParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     #: geometry) enters through the low-pass, where it is quasi-static, and the swing passes it
     #: attenuated by 1/√(1 + (ω0 τ_b)²) ≈ 0.16 at τ_b = 4 s (damped by swing_damping). In steady
     #: state x̂ = x_ℓ: the bar, not the suspension, ends over the robots. None (the default): the
-    #: vehicles' own value (the controller node: :func:`blend_default`) — 4 s for X-Cells, off
-    #: for the quadrotors and the kinematic UAVs. Measured on the quadrotors (robustness-quad's
+    #: vehicles' own value (the controller node: :func:`blend_default`) — 4 s for X-Cells flown by
+    #: barlift's adaptation stage, off for the quadrotors, the kinematic UAVs and vehicles flown
+    #: by another autopilot (ArduPilot: its velocity loop is not the lag the slope is derived for). Measured on the quadrotors (robustness-quad's
     #: first 25 variants) it turned four successes into failures (placements 7.5, 7.5, 6.1 cm →
     #: 30, 10.1, 10.8 cm and a landing that did not settle): the rows on the quadrotors'
     #: suspension with its 0.5/s slope did not hold their bar as the X-Cells' (whose own

@@ -17,7 +17,9 @@ landing never touches down (the bar's x-y error wanders 0.1–2 m; held 1 m abov
 to the end): `completed` and `placement` fail. Still so with the final gate, the touchdown carry
 and the robots' turn bound of 2026-12-21 evening (all four incomplete, final x-y error
 0.44–1.50 m, one or two go-arounds at 25 cm each; the landing x-y rate observer, off by
-default, halves the error, 0.56 m median, and does not land them either). Hence the strict xfail below — the test runs,
+default, halves the error, 0.56 m median, and does not land them either), and with the final
+hover, the robots' line on the path and the X-Cells' complementary bar estimate of 2026-12-22
+(all four incomplete, 0.68–1.24 m off at the end). Hence the strict xfail below — the test runs,
 and turns into a failure (XPASS) as soon as the controller meets the family's criteria, when
 the mark must go. A second test (not xfail) checks that each criterion was scored on real data
 (no failed row, a navigation long enough for the d band, the collision measure, the contact
@@ -69,7 +71,7 @@ def test_robustness_ci_variants_run_and_are_scored_on_real_data(ci_rows):
 
 
 @pytest.mark.xfail(strict=True, reason="issue 14 open: the landing does not complete in 8 m/s wind with Dryden "
-                   "sigma = 1 m/s (robustness-ci: every variant incomplete on the merged controller of 2026-12-21)")
+                   "sigma = 1 m/s (robustness-ci: every variant incomplete on the controller of 2026-12-22)")
 def test_robustness_ci_campaign_every_hard_variant_succeeds(ci_rows):
     camp, rows = ci_rows
     bad = [(r["variant"], camp.variants[r["index"]].values, r["outcome"], r["reason"],

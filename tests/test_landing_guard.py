@@ -223,10 +223,12 @@ def test_xy_rate_observer_takes_a_vehicle_rate_error_out_of_the_landing(tau):
 
 
 def test_complementary_bar_estimate_is_the_vehicles_own_default():
-    """landing.xy_blend_tau unset: 4 s with X-Cells, off with quadrotors, kinematic UAVs or a mix
-    (the smallest); a value the scenario gives is kept, and the paper's law turns it off."""
-    from barlift.controller.formation import ControllerParams as CP
+    """landing.xy_blend_tau unset: 4 s with X-Cells, off with quadrotors, kinematic UAVs, a mix
+    (the smallest) or vehicles another autopilot flies; a value the scenario gives is kept, and
+    the paper's law turns it off."""
     from barlift.controller.formation import _law, blend_default
+
+    CP = ControllerParams
 
     assert blend_default(LandingParams(), ["xcell", "xcell"]).xy_blend_tau == 4.0
     assert blend_default(LandingParams(), ["quad", "quad"]).xy_blend_tau == 0.0
@@ -234,6 +236,13 @@ def test_complementary_bar_estimate_is_the_vehicles_own_default():
     assert blend_default(LandingParams(), ["kinematic"]).xy_blend_tau == 0.0
     assert blend_default(LandingParams(xy_blend_tau=2.0), ["quad"]).xy_blend_tau == 2.0
     assert _law(CP(law="paper"), LandingParams(xy_blend_tau=4.0))[1].xy_blend_tau == 0.0
+    # the controller node: the models its own adaptation stages fly (an ArduPilot link: none)
+    from barlift.controller.controller_node import ControllerNode
+    from barlift.deploy import scenario as scn
+
+    for name, tau in (("paper", 4.0), ("paper-quad", 0.0), ("paper-ardupilot", 0.0)):
+        sc, _ = scn.load(name)
+        assert ControllerNode("controller", sc).lp.xy_blend_tau == tau, name
 
 
 def test_complementary_bar_estimate_shrinks_a_vehicle_rate_error_offset():
