@@ -623,7 +623,7 @@ class _MultiProcessRun:
         self.lost: list[str] = []
         self.alive_now: set[str] = set()
         self.status_t: dict[str, float] = {}
-        self.rec = launcher.recorder
+        self.rec = None  # the launcher's recorder, opened after the zygote forks (execute)
         self.prefix = f"barlift/{self.run_id}/"
         self.prog = Progress(sc.run.duration, launcher.quiet)
         self.session = None
