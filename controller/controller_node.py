@@ -84,6 +84,7 @@ from barlift.controller.formation import (
 )
 from barlift.controller.preflight import PreflightGate
 from barlift.controller.supervisor import FAILSAFE, IDLE, LANDING, NAVIGATION, RENDEZVOUS, SETTLED
+from barlift.sims.ground import UgvParams
 from barlift.sims.paths import PlanarPathParams
 from barlift.sims.vehicles import mission_gated
 
@@ -175,7 +176,10 @@ class ControllerNode(Node):
         lim = getattr(ugv, "limits", None)
         #: the robots' (a, ω_max) for landing.robot_turn_bound (None: unlimited robots)
         self.robot_turn = (self.ugv_a, float(lim.max_yaw_rate)) if lim is not None and lim.enabled else None
-        self.ctl = FormationController(self.cp, self.lp, self.path, self.geom, self.bar_weight, self.robot_turn)
+        #: the robots' platform (length, width) m for landing.platform_edge
+        plat = tuple(getattr(ugv, "platform_size", None) or UgvParams().platform_size)
+        self.ctl = FormationController(self.cp, self.lp, self.path, self.geom, self.bar_weight, self.robot_turn,
+                                       plat)
         self.inputs = {
             "uav/1/state": UavState,
             "uav/2/state": UavState,
@@ -372,8 +376,9 @@ class ControllerNode(Node):
             meas.contact = (bool(ps.in_contact[0]), bool(ps.in_contact[1]))
             meas.contact_force = (float(ps.contact_force[0]), float(ps.contact_force[1]))
         meas.qm, meas.qm_dot = self._robot_state(t, inputs)
-        if meas.qm is not None:  # the landing guard's lost-platform test
+        if meas.qm is not None:  # the landing guard's lost-platform and platform-edge tests
             meas.qm_age = max(0.0, float(t) - min(inputs["ugv/1/state"].t, inputs["ugv/2/state"].t))
+            meas.qm_heading = np.array([inputs["ugv/1/state"].heading, inputs["ugv/2/state"].heading])
         ob = inputs.get("env/obstacles")
         if ob is not None and len(ob.positions):
             n = len(ob.positions)

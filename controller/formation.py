@@ -57,6 +57,11 @@ extra terms of the law off at once, README "Terms beyond the paper's law"):
   otherwise (:func:`blend_default`); 0.5/s]: a misaligned bar lifted to a hover height in the
   final descent, the robots' line on θ* in landing, the landing x-y rows on a complementary
   bar estimate (LandingParams gives each one's reason and measurement).
+- ``landing.platform_edge`` / ``platform_margin`` [true, 0.03 m], ``landing.carry_liftoff``
+  [0.3 s], ``landing.realign`` [true] (all off with law = "paper"): the landing guard's test of
+  each bar end against its platform's edges, the touchdown carry ended by a bar that bounced
+  off, an alignment abort above the touchdown height sent back to the approach instead of a
+  go-around (LandingParams; controller/landing.py).
 - ``controller.d_margin`` [0.25 m; 0 = paper]: the d task acts outside [d_min + margin,
   d_max − margin], so that vehicles lagging their commands keep the real d inside the band.
 - ``controller.rendezvous``, ``controller.floor``, ``controller.trajectory.end``: the rendezvous
@@ -337,6 +342,14 @@ class LandingParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     #: the quadrotors the robots' spacing drifts to ≈ 2.3 m (ends 0.15–0.19 m along-track from
     #: the control points, still on the platforms) and 0.15 m never let the bar down
     touchdown_end: Annotated[float, Meta(ge=0.0, description="aligned: each bar end within this of its robot's control point, m (0 = off)")] = 0.0
+    #: the platform-edge test of the landing guard (controller/landing.py): the final gate needs
+    #: both bar ends at least platform_margin inside their platforms ([ugv] platform_size, the
+    #: robots' headings), and an end nearer its edge than that (or beyond it) at or below the
+    #: tops' level aborts the final descent (go-around). Reason: robustness-xcell v0165 and v0191, a
+    #: bar end slid 0.2 m across its platform during touchdown, over its edge, and its UAV let it
+    #: down into the robot's body while the centre stayed within the 25 cm abort. False: off.
+    platform_edge: bool = True
+    platform_margin: Annotated[float, Meta(ge=0.0, description="platform-edge test: a bar end nearer its platform's edge than this, m")] = 0.03
     funnel_slope: Annotated[float, Meta(ge=0.0, description="s: funnel height per metre of misplacement of a bar end, m/m")] = 1.0
     max_descent_rate: Annotated[float, Meta(gt=0.0, description="the bar-height reference descends at most this fast, m/s")] = 0.3
     final_descent_rate: Annotated[float, Meta(gt=0.0, description="slowest descent toward the funnel floor, m/s")] = 0.05
@@ -379,6 +392,14 @@ class LandingParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     #: landing (paper-quad) on a 0.20 m surge at touchdown with both ends still on the platforms.
     go_around_factor: Annotated[float, Meta(ge=1.0, description="final descent aborted beyond this × the touchdown tolerances")] = 2.5
     go_around_height: Annotated[float, Meta(gt=0.0, description="go-around / hold height of the bar above h_r, m")] = 1.0
+    #: landing guard: an alignment abort (x-y, yaw, swing) with the bar touchdown_height or more
+    #: above the platform tops and no bar end touching goes back to the approach (the funnel's
+    #: floor, a "realign" event) instead of a go-around, and the final descent is entered only
+    #: aligned. Reason (controller/landing.py): in robustness-xcell's turbulence six of the
+    #: fourteen go-arounds of the landings that ended held came 0.26–0.50 m above the tops, at
+    #: the 25 cm abort of the bar's x-y wander, spending the bounded retries where a misaligned
+    #: bar endangers nothing. False: every abort is a go-around.
+    realign: bool = True
     realign_time: Annotated[float, Meta(ge=0.0, description="aligned this long after a go-around before a new approach, s")] = 1.0
     max_go_arounds: Annotated[int, Meta(ge=0, description="go-arounds before the landing is held (outcome incomplete)")] = 3
     platform_timeout: Annotated[float, Meta(gt=0.0, description="a robot state older than this is a lost platform, s")] = 0.5
@@ -403,6 +424,17 @@ class LandingParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     #: X-Cell v0007). The landing guard still watches the alignment (go-around). False: the
     #: landing law to settling (the earlier behaviour).
     touchdown_carry: bool = True
+    #: touchdown: a carry ends when no bar end has touched its platform for this long — the bar
+    #: bounced off before it rested — and the landing law takes the bar back (its x-y rows on
+    #: the bar, the final gate), a new carry beginning at the next contact. Reason: at contact the
+    #: cable load drops and the X-Cells climb on their excess thrust (≈ 8 N over a vertical
+    #: velocity loop of ≈ 13 N per m/s) before their integrators and load observers take it; in
+    #: robustness-xcell's turbulence the bar lifted off for 1.5–2 s and, with the UAVs held rigid
+    #: over the robots, swung 0.1–0.2 m across the platforms before it came down again (v0133
+    #: touched 4.5 cm off and rested 13 cm off; v0165 and v0191 went over the edge). 0.3 s is one
+    #: period of the bounce of the stiff cables (≈ 20 rad/s) and ≈ 2–5 cm of that drift. 0 = a
+    #: carry lasts to settling or a go-around.
+    carry_liftoff: Annotated[float, Meta(ge=0.0, description="touchdown: a carry ends after no bar-end contact for this long, s (0 = off)")] = 0.3
     #: τ of a rate-disturbance observer on the x-y rows of the landing law (s, 0 = off): the
     #: part of the UAV midpoint's measured x-y velocity that the lagged commands do not explain
     #: (the d-rate observer's construction and its nominal lag controller.d_observer_lag,
@@ -478,7 +510,8 @@ def _law(p: ControllerParams, L: LandingParams) -> tuple[ControllerParams, Landi
     return p.literal(), msgspec.structs.replace(L, swing_damping=0.0, swing_lead=0.0, swing_washout=0.0,
                                                 funnel=False, settled_mode="hold", robot_turn_bound=False,
                                                 touchdown_carry=False, xy_observer_tau=0.0, final_hover=0.0,
-                                                robot_line="bar", xy_blend_tau=0.0)
+                                                robot_line="bar", xy_blend_tau=0.0, platform_edge=False,
+                                                carry_liftoff=0.0, realign=False)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -492,7 +525,8 @@ class Measurement:
     bar_end_velocities (2, 3) m/s and q_dot (8,) [UAV velocities m/s, yaw rates rad/s]: the
     rate of the anti-sway offset (``controller.sway_lead``; without them the lead is off).
     Robots: qm (4,) control points m, qm_dot (4,) m/s, qm_age (s) age of the older robot
-    state (the landing guard's lost-platform test). Obstacles: (N, 3) m, (N, 3) m/s.
+    state (the landing guard's lost-platform test), qm_heading (2,) rad their headings (the
+    guard's platform-edge test). Obstacles: (N, 3) m, (N, 3) m/s.
     """
 
     t: float
@@ -511,6 +545,7 @@ class Measurement:
     qm: np.ndarray | None = None
     qm_dot: np.ndarray | None = None
     qm_age: float = 0.0
+    qm_heading: np.ndarray | None = None
     obstacles: np.ndarray | None = None
     obstacle_velocities: np.ndarray | None = None
 
@@ -798,11 +833,12 @@ def _landing_distance(xl, xi_m, h_r):
 class FormationController:
     """The null-space formation controller with its stage supervisor (pure: no bus, no clock).
 
-    ``FormationController(params, landing, path, geometry, bar_weight, robot_turn)``; then
+    ``FormationController(params, landing, path, geometry, bar_weight, robot_turn, platform)``; then
     ``update(measurement, dt) -> Output`` once per period. ``path`` is the robots' planar path
     (``scenario.ugv.path``), ``geometry`` a :class:`barlift.controller.tasks.Geometry`,
     ``bar_weight`` = m_B g (N, for the settled test), ``robot_turn`` the robots' (a m, ω_max
-    rad/s) for ``landing.robot_turn_bound`` (None: no bound).
+    rad/s) for ``landing.robot_turn_bound`` (None: no bound), ``platform`` the robots' platform
+    (length, width) m for ``landing.platform_edge`` (None: the test off).
     """
 
     def __init__(
@@ -813,6 +849,7 @@ class FormationController:
         geometry: tk.Geometry | None = None,
         bar_weight: float = 4.75 * 9.7917,
         robot_turn: tuple[float, float] | None = None,
+        platform: tuple[float, float] | None = None,
     ):
         self.p, self.L = _law(params or ControllerParams(), landing or LandingParams())
         #: the robots' (control-point offset a m, yaw-rate limit ω_max rad/s), or None (unlimited)
@@ -846,7 +883,7 @@ class FormationController:
         self._z_td: float | None = None  # the touchdown ramp's reference (m)
         self._hold: dict | None = None
         self._gate_open = True  # the landing guard's final gate at the last step (LandingParams.final_hover)
-        self.guard = lg.LandingGuard(self.L, self.geom.bar_length)
+        self.guard = lg.LandingGuard(self.L, self.geom.bar_length, platform=platform)
         self._rp_last: dict | None = None  # the robots' path state at the last step with robots
         self._guard_events: list[tuple[str, str]] = []
         self._zero8 = np.zeros(8)
@@ -1000,12 +1037,21 @@ class FormationController:
     def _carrying(self, meas: Measurement) -> bool:
         """Touchdown with ``landing.touchdown_carry``: from the first step with a bar end on its
         platform (with ``final_gate`` and ``final_hover``: while the bar is aligned — a misaligned
-        bar is lifted off again); a carry, once begun, lasts to settling or a go-around."""
+        bar is lifted off again); a carry, once begun, lasts to settling or a go-around, or with
+        ``carry_liftoff`` until no bar end has touched for that long."""
         L = self.L
         if not (L.touchdown_carry and L.settled_mode == "unload"):
             return False
+        touching = meas.contact is not None and any(meas.contact)
         if self._hold is not None:
-            return True
+            if touching or L.carry_liftoff <= 0.0:
+                self._hold.pop("free_since", None)
+                return True
+            free = self._hold.setdefault("free_since", float(meas.t))
+            if float(meas.t) - free < L.carry_liftoff:
+                return True
+            self._hold = None  # the bar lifted off before it rested: the landing law again
+            return False
         aligned = self._gate_open or not (L.final_gate and L.final_hover > 0.0)
         return aligned and meas.contact is not None and any(meas.contact)
 
@@ -1264,7 +1310,8 @@ class FormationController:
             meas.qm_dot.tolist(), bar_end_velocities=None if meas.bar_end_velocities is None else
             meas.bar_end_velocities.tolist(), contact=bool(meas.contact is not None and any(meas.contact)),
             robots_age=float(meas.qm_age), bar_ends=None if meas.bar_ends is None else meas.bar_ends.tolist(),
-            robots=None if lost or meas.qm is None else meas.qm.tolist())
+            robots=None if lost or meas.qm is None else meas.qm.tolist(),
+            robots_heading=None if lost or meas.qm_heading is None else meas.qm_heading.tolist())
         go = self.guard.update(x, dt)
         self._guard_events = go.events
         if go.phase in (lg.GO_AROUND, lg.HOLD) and self.sup.stage == TOUCHDOWN:

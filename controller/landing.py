@@ -67,14 +67,41 @@ lets through: near the platforms the bar moved ≈ 5 cm/s relative to the robots
 campaign's turbulence, and a reference that stops is followed ≈ 0.8 s later — bars let down at
 9–10 cm came to rest at 10.4–11.5 cm.
 
-The go-around. Once the bar is below h_r + h_c (the final descent) — in ``landing`` and in
-``touchdown`` — it is aborted when e_xy > k·tol_xy, e_γ > k·tol_γ, A > k·tol_A (k =
+The platform edge (``platform_edge``, with the platforms' size and the robots' headings).
+For each bar end j its edge distance is e_j = min(ℓ_p/2 − |a_j|, w_p/2 − |c_j|) (m; negative:
+beyond the edge), with (a_j, c_j) the end's offset from robot j's control point (the platform's
+centre) along and across the robot's heading and ℓ_p × w_p the platform (``[ugv]
+platform_size``). The final gate also needs e_j ≥ m (m = ``platform_margin``) for both ends
+(a bar end nearer its edge is not let down onto it), and in the final descent an end with e_j <
+m at or below the platform tops' level (resting on the platform by its edge, or beside it and
+falling) aborts the landing; an end above the tops by the edge only closes the gate (the bar
+lifts to the hover height and realigns, no go-around spent on a swing). Reason: the
+centre's x-y error and the yaw error bound an end's place only together, and not against the
+platform's width (0.4 m): in robustness-xcell v0165 and v0191 (Dryden σ 0.79 and 0.65 m/s) a
+bar end that rested lightly on its platform at touchdown slid 0.2 m across it in 1.5 s while
+the centre stayed under the 25 cm abort, went over the edge, and its UAV — unloading its
+cable, which still carried the end — let it down into the robot's body. The margin is the
+drift a detection one controller step late and the go-around's climb must absorb (the bar
+moved ≤ 0.15 m/s across the platforms there; the end stays on its cable while it climbs).
+
+The go-around. Once the bar is below h_r + h_c (the final descent, entered aligned) — in
+``landing`` and in ``touchdown`` — it is aborted when e_xy > k·tol_xy, e_γ > k·tol_γ, A > k·tol_A (k =
 ``go_around_factor``: a hysteresis band over the funnel's entry condition; the swing only
-while no bar end rests on its platform), or when the platforms are lost (no robot state, or
-one older than ``platform_timeout``). The guard then raises a ``go_around`` event, the
+while no bar end rests on its platform), when a bar end is at its platform's edge (above), or
+when the platforms are lost (no robot state, or one older than ``platform_timeout``). The guard then raises a ``go_around`` event, the
 reference climbs (``climb_rate``) to h_r + ``go_around_height`` and holds there while the x-y
 and yaw rows realign the bar over the robots; once aligned for ``realign_time`` with the
-platforms present the approach starts again. After ``max_go_arounds`` go-arounds the next
+platforms present the approach starts again. With ``realign`` (on) an abort for the
+alignment (x-y, yaw, swing) while the bar is still ``touchdown_height`` or more above the
+platform tops and no bar end touches is no go-around: the guard goes back to the approach (a
+``realign`` event), where the funnel's floor lifts the reference to the clearance until the
+bar is aligned again, and the final descent is entered only aligned. Reason: in
+robustness-xcell's turbulence (σ ≥ 0.75 m/s) the bar's x-y wander of ± 0.2–0.3 m about the
+robots' midpoint reached the 25 cm abort just below the clearance (0.26–0.50 m above the
+tops, six of the fourteen go-arounds of the four landings that ended held, v0054, v0068,
+v0114, v0165), where a misaligned bar endangers nothing; each spent one of the bounded
+retries that the aborts near the platforms need. Lost platforms, an end at its platform's
+edge and any abort below ``touchdown_height`` stay go-arounds. After ``max_go_arounds`` go-arounds the next
 abort is final: a ``landing_hold`` event, the bar held at the go-around height over the robots
 to the end of the run (no ``settled`` event: the run's outcome is ``incomplete``). While the
 platforms are lost the x-y reference is their last known midpoint.
@@ -107,7 +134,8 @@ class GuardInputs:
     reference; robots_mid (2,) m, robots_yaw γ_m rad, robots_vel (4,) m/s [robot 1, robot 2]
     (None: platforms lost); bar_end_velocities (2, 3) m/s or None; contact: any bar end resting
     on its platform; robots_age (s) age of the oldest robot state; bar_ends (2, 3) m and robots
-    (4,) m [control point 1, control point 2] (None: the end test is off).
+    (4,) m [control point 1, control point 2] (None: the end tests are off); robots_heading (2,)
+    rad the robots' headings (None: the platform-edge test is off).
     """
 
     t: float
@@ -125,6 +153,7 @@ class GuardInputs:
     robots_age: float = 0.0
     bar_ends: object | None = None
     robots: tuple[float, float, float, float] | None = None
+    robots_heading: tuple[float, float] | None = None
 
 
 @dataclass
@@ -144,15 +173,19 @@ class GuardOutput:
 class LandingGuard:
     """The funnel / descent bound / go-around of the landing (module docstring).
 
-    ``LandingGuard(landing, bar_length, g)``: ``landing`` a
-    :class:`~barlift.controller.formation.LandingParams`, bar_length ℓB (m), g (m/s²).
-    :meth:`start` at the switch (with the bar height z_ℓ, m); :meth:`update` every step.
-    Attributes: ``phase``, ``go_arounds`` (count), ``held`` (the final hold reached).
+    ``LandingGuard(landing, bar_length, g, platform)``: ``landing`` a
+    :class:`~barlift.controller.formation.LandingParams`, bar_length ℓB (m), g (m/s²),
+    platform (length along the heading, width) (m) of the robots' platforms or None (the
+    platform-edge test off). :meth:`start` at the switch (with the bar height z_ℓ, m);
+    :meth:`update` every step. Attributes: ``phase``, ``go_arounds`` (count), ``held`` (the
+    final hold reached).
     """
 
-    def __init__(self, landing, bar_length: float, g: float = 9.7917):
+    def __init__(self, landing, bar_length: float, g: float = 9.7917,
+                 platform: tuple[float, float] | None = None):
         self.L = landing
         self.bar_length = float(bar_length)
+        self.platform = None if platform is None else (float(platform[0]), float(platform[1]))
         self.g = float(g)
         self.phase = APPROACH
         self.go_arounds = 0
@@ -204,6 +237,20 @@ class LandingGuard:
                 amp = max(amp, vr / w)
         return e_xy, e_yaw, amp
 
+    def edges(self, x: GuardInputs) -> list[tuple[float, float]] | None:
+        """[(e_j m, height m of end j above h_r)] for the two bar ends (module docstring; e_j < 0
+        beyond the edge), or None when the test is off or not measurable."""
+        if (not self.L.platform_edge or self.platform is None or x.bar_ends is None or x.robots is None
+                or x.robots_heading is None):
+            return None
+        hl, hw = 0.5 * self.platform[0], 0.5 * self.platform[1]
+        out = []
+        for j in (0, 1):
+            c, s = math.cos(x.robots_heading[j]), math.sin(x.robots_heading[j])
+            rx, ry = x.bar_ends[j][0] - x.robots[2 * j], x.bar_ends[j][1] - x.robots[2 * j + 1]
+            out.append((min(hl - abs(c * rx + s * ry), hw - abs(c * ry - s * rx)), float(x.bar_ends[j][2]) - self.L.h_r))
+        return out
+
     def allowed_height(self, e_xy: float, e_yaw: float, amp: float) -> float:
         """h_allow (m above h_r) of the funnel for the misalignment (e_xy m, e_γ rad, A m)."""
         L = self.L
@@ -221,11 +268,17 @@ class LandingGuard:
         L = self.L
         return max(z0, L.h_r + L.final_hover) if L.final_hover > 0.0 else z0
 
-    def _abort(self, e_xy: float, e_yaw: float, amp: float, lost: bool, contact: bool) -> str | None:
+    def _abort(self, e_xy: float, e_yaw: float, amp: float, lost: bool, contact: bool,
+               edges: list[tuple[float, float]] | None = None) -> str | None:
         L = self.L
         k = L.go_around_factor
         if lost:
             return "platforms lost"
+        for j, (e, h) in enumerate(edges or ()):
+            if e < L.platform_margin and h < 0.0:
+                where = "beyond" if e < 0.0 else "from"
+                return (f"bar end {j + 1} at the platform tops' level {abs(e) * 100:.1f} cm {where} its "
+                        f"platform's edge (margin {L.platform_margin * 100:.1f} cm)")
         if e_xy > k * L.touchdown_xy:
             return f"bar {e_xy * 100:.1f} cm from the robots' midpoint (> {k * L.touchdown_xy * 100:.1f} cm)"
         if e_yaw > k * L.touchdown_yaw:
@@ -249,23 +302,34 @@ class LandingGuard:
         e_xy, e_yaw, amp = self.misalignment(x, dt)
         h_allow = self.allowed_height(e_xy, e_yaw, amp)
         aligned = h_allow == 0.0 and not lost
-        # the final gate: aligned, and x-y within the tolerance less the drift margin
-        gate = aligned and e_xy <= L.touchdown_xy - L.final_gate_margin
-        mis = dict(xy=e_xy, yaw=e_yaw, swing=amp, allowed=h_allow, gate=gate)
+        # the final gate: aligned, x-y within the tolerance less the drift margin, both bar
+        # ends inside their platforms by the edge margin
+        edges = self.edges(x)
+        edge = math.nan if edges is None else min(e for e, _ in edges)
+        gate = (aligned and e_xy <= L.touchdown_xy - L.final_gate_margin
+                and (edges is None or edge >= L.platform_margin))
+        mis = dict(xy=e_xy, yaw=e_yaw, swing=amp, allowed=h_allow, gate=gate, edge=edge)
         events: list[tuple[str, str]] = []
         if not L.funnel:
             return GuardOutput(float(x.z_m), math.nan, self.phase, events, mis, lost)
         hb = zl - L.h_r
         # phase transitions
         if self.phase in (APPROACH, FINAL):
-            if hb < L.clearance:
+            if hb < L.clearance and (aligned or self.phase == FINAL or not L.realign):
                 self.phase = FINAL
             elif self.phase == FINAL and hb > L.clearance + 0.1:
                 self.phase = APPROACH
-            why = self._abort(e_xy, e_yaw, amp, lost, x.contact) if self.phase == FINAL else None
+            why = self._abort(e_xy, e_yaw, amp, lost, x.contact, edges) if self.phase == FINAL else None
             if why is None and lost:
                 why = "platforms lost"
-            if why is not None:
+            if (why is not None and L.realign and not lost and not x.contact and hb >= L.touchdown_height
+                    and not why.startswith("bar end")):
+                # above the touchdown height, touching nothing: back to the approach (the funnel's
+                # floor lifts the reference to the clearance), no go-around spent
+                self.phase = APPROACH
+                events.append(("realign", f"back to the approach at t={t:.3f} s: {why} (bar {hb:.2f} m above the "
+                                          f"platforms; no go-around counted)"))
+            elif why is not None:
                 if self.go_arounds >= L.max_go_arounds:
                     self.phase = HOLD
                     self.held = True

@@ -77,14 +77,16 @@ def test_paper_reference_from_a_high_switch_descends_fast():
     assert -vz.min() > 1.0
 
 
-def _push_in_final(holder, times: int, shift: float = 0.5):
-    """Robot displacement: both robots pushed `shift` m in +x each time the guard enters its
-    final descent (at most `times` times)."""
+def _push_in_final(holder, times: int, shift: float = 0.5, below: float = 0.1):
+    """Robot displacement: both robots pushed `shift` m in +x each time the guard's final
+    descent comes below `below` m above the platform tops (its reference; the harness tracks it
+    perfectly) — by default the touchdown height, where an abort is a go-around (at most
+    `times` times)."""
     state = {"n": 0, "armed": True}
 
     def f(t):
         ctl = holder.get("controller")
-        final = ctl is not None and ctl.guard.phase == lg.FINAL
+        final = ctl is not None and ctl.guard.phase == lg.FINAL and ctl.guard.z_ref - H_R < below
         if final and state["armed"] and state["n"] < times:
             state["n"] += 1
             state["armed"] = False
@@ -110,6 +112,34 @@ def test_robots_pushed_away_in_the_final_descent_trigger_a_go_around():
     # the bar climbs back above the clearance before the next approach
     assert z[after].max() > L.clearance + 0.1
     assert res["settled_time"] is not None and res["settled_time"] > t_ga, res["events"]
+
+
+def test_robots_pushed_away_above_the_touchdown_height_send_the_bar_back_to_the_approach():
+    """The same push at the start of the final descent (0.5 m above the tops, no contact):
+    with ``landing.realign`` no go-around is spent — a ``realign`` event, the funnel lifts the
+    bar back to the clearance, it descends again once aligned and settles; without it the push
+    is a go-around."""
+    for realign in (True, False):
+        L = LandingParams(realign=realign)
+        holder: dict = {}
+        push, state = _push_in_final(holder, times=1, below=math.inf)
+        res = run_harness(landing=L, initial=_high_start(3.0, 2.0), obstacles=None, wind=None, duration=90.0,
+                          command_landing_at=0.0, robot_displacement=push, expose=holder, stop_after_settled=2.0)
+        kinds = [e[1] for e in res["events"]]
+        assert state["n"] == 1, res["events"]
+        if not realign:
+            assert kinds.count("go_around") == 1 and "realign" not in kinds, res["events"]
+            continue
+        assert kinds.count("realign") == 1 and "go_around" not in kinds, res["events"]
+        t_re = next(e[0] for e in res["events"] if e[1] == "realign")
+        t, z = res["t"], res["bar_center"][:, 2] - H_R
+        aligned, _ = _aligned(res, L)
+        after = t > t_re
+        # back above the clearance before it is aligned again, then settled
+        k_al = int(np.argmax(aligned & after))
+        assert z[after & (t < t[k_al])].min() > L.clearance - 0.05 - 0.01
+        assert z[(t > t_re + 2.0) & (t < t[k_al])].max() >= L.clearance - 0.01
+        assert res["settled_time"] is not None and res["settled_time"] > t_re, res["events"]
 
 
 def test_repeated_push_ends_in_a_hold_and_an_incomplete_outcome():
@@ -200,6 +230,64 @@ def test_final_gate_holds_a_misaligned_bar_and_slows_the_last_centimetres(gate, 
         assert zs[-1][1] == pytest.approx(H_R, abs=1e-12)
 
 
+def _edge_inputs(t: float, z: float, across: float, heading: float = 0.3) -> lg.GuardInputs:
+    """Robots 2 m apart along ``heading`` (rad), each bar end over its robot's control point
+    shifted ``across`` m to the robots' left, the bar z m high (centre and ends): the centre is
+    ``across`` m off the robots' midpoint, the yaw aligned."""
+    c, s = math.cos(heading), math.sin(heading)
+    r1, r2 = (1.0 * c, 1.0 * s), (-1.0 * c, -1.0 * s)
+    n = (-s * across, c * across)
+    ends = [(r1[0] + n[0], r1[1] + n[1], z), (r2[0] + n[0], r2[1] + n[1], z)]
+    return lg.GuardInputs(t=t, bar_center=(n[0], n[1], z), bar_yaw=heading + math.pi, h_pend=3.87,
+                          alpha=0.0, alpha_dot=0.0, z_m=H_R, robots_mid=(0.0, 0.0),
+                          robots_yaw=heading + math.pi, bar_ends=ends, robots=(*r1, *r2),
+                          robots_heading=(heading, heading), contact=z <= H_R)
+
+
+@pytest.mark.parametrize("on", [True, False])
+def test_a_bar_end_at_its_platform_edge_aborts_the_touchdown(on):
+    """The guard alone, on platforms of 0.5 × 0.4 m ([ugv] platform_size): a bar resting on the
+    platforms (its ends 0.1 mm into them, the contact's penetration) slides across them at
+    0.15 m/s (robustness-xcell v0191). Its centre stays within the 25 cm abort
+    (k·touchdown_xy) the whole way, so only the platform-edge test sees the ends leave: it
+    aborts when they are platform_margin from the edge (across = 0.2 − 0.03 m, to one 20 ms
+    step of drift). The same offset with the bar 3 cm above the tops closes the final gate and
+    aborts nothing. Off, the guard lets the ends go over the edge (across > 0.2 m)."""
+    L = LandingParams(platform_edge=on)
+    g = lg.LandingGuard(L, bar_length=2.0, platform=(0.5, 0.4))
+    assert L.go_around_factor * L.touchdown_xy > 0.24  # the centre test alone lets it go over the edge
+    dt, v, z = 0.02, 0.15, H_R - 1e-4
+    g.start(0.0, z)
+    out = g.update(_edge_inputs(0.0, z, 0.0), dt)
+    assert out.phase == lg.FINAL and out.misalignment["gate"], out
+    if on:
+        assert out.misalignment["edge"] == pytest.approx(0.2)
+    else:
+        assert math.isnan(out.misalignment["edge"])
+    abort = None
+    for k in range(1, 80):  # 0 → 0.237 m across
+        across = v * k * dt
+        out = g.update(_edge_inputs(k * dt, z, across), dt)
+        if out.events:
+            abort = (across, out.events)
+            break
+    if not on:
+        assert abort is None and out.phase == lg.FINAL
+        return
+    assert abort is not None, "no go-around before the ends went over the edge"
+    across, ev = abort
+    assert ev[0][0] == "go_around" and "platform's edge" in ev[0][1], ev
+    assert 0.2 - L.platform_margin <= across <= 0.2 - L.platform_margin + v * dt + 1e-9, across
+    assert out.phase == lg.GO_AROUND
+    # above the tops the same offset closes the gate but aborts nothing
+    g2 = lg.LandingGuard(L, bar_length=2.0, platform=(0.5, 0.4))
+    g2.start(0.0, H_R + 0.03)
+    assert g2.update(_edge_inputs(0.0, H_R + 0.03, 0.0), dt).phase == lg.FINAL  # entered aligned
+    for k in range(1, 50):
+        out = g2.update(_edge_inputs(k * dt, H_R + 0.03, 0.19), dt)
+        assert out.phase == lg.FINAL and not out.events and not out.misalignment["gate"]
+
+
 @pytest.mark.parametrize("tau", [2.0, 0.0])
 def test_xy_rate_observer_takes_a_vehicle_rate_error_out_of_the_landing(tau):
     """Both UAVs fly 0.06 m/s slower than commanded along +x, as in a steady wind (harness: q̇ =
@@ -261,3 +349,42 @@ def test_complementary_bar_estimate_shrinks_a_vehicle_rate_error_offset():
     expect = math.atanh(v / k1) * k1 / L.xy_blend_gain
     e_late = float(np.median(exy[t > t[-1] - 10.0]))
     assert e_late == pytest.approx(expect, rel=0.1), (e_late, expect)
+
+
+@pytest.mark.parametrize("liftoff", [0.3, 0.0])
+def test_a_carry_ends_when_the_bar_bounces_off_before_it_rests(liftoff):
+    """The touchdown carry (LandingParams.touchdown_carry) starts at the first bar-end contact
+    with the final gate open, outlasts the contact flicker of the stiff cables' bounce (contact
+    lost for less than carry_liftoff), and ends once no end has touched for carry_liftoff, so
+    that the landing law takes a bar that bounced off back; with carry_liftoff = 0 it lasts."""
+    from barlift.controller.formation import FormationController, Measurement
+
+    ctl = FormationController(landing=LandingParams(carry_liftoff=liftoff))
+    q = np.zeros(8)
+
+    def carrying(t, touching):
+        return ctl._carrying(Measurement(t=t, q=q, contact=(touching, False)))
+
+    assert not carrying(0.0, False)  # no contact yet: no carry
+    assert carrying(0.02, True)  # first contact, gate open: the carry begins
+    ctl._hold = {}  # the carry's state (FormationController._settled creates it at the first contact)
+    dt, t = 0.02, 0.02
+    for _ in range(10):  # 0.2 s without contact (the bounce): still carrying
+        t += dt
+        assert carrying(t, False)
+    t += dt
+    assert carrying(t, True)  # touches again: the lift-off clock restarts
+    t_touch, ends = t, None
+    for _ in range(40):  # 0.8 s without contact
+        t += dt
+        if not carrying(t, False):
+            ends = t
+            break
+    if liftoff == 0.0:
+        assert ends is None and ctl._hold is not None
+    else:
+        # the first step at least carry_liftoff after the last contact (the first free step
+        # starts the clock, one step after the contact)
+        assert ends is not None and liftoff <= ends - t_touch - dt + 1e-9 <= liftoff + dt, (ends, t_touch)
+        assert ctl._hold is None
+        assert carrying(ends + dt, True)  # the next contact begins a new carry
