@@ -19,7 +19,9 @@ and the robots' turn bound of 2026-12-21 evening (all four incomplete, final x-y
 0.44–1.50 m, one or two go-arounds at 25 cm each; the landing x-y rate observer, off by
 default, halves the error, 0.56 m median, and does not land them either), and with the final
 hover, the robots' line on the path and the X-Cells' complementary bar estimate of 2026-12-22
-(all four incomplete, 0.68–1.24 m off at the end). Hence the strict xfail below — the test runs,
+(all four incomplete, 0.68–1.24 m off at the end), and with the platform-edge test, the carry's
+lift-off and the realign of 2026-12-22 night (all four incomplete, 0.68–1.23 m off; the
+family itself: 191/200 X-Cell variants). Hence the strict xfail below — the test runs,
 and turns into a failure (XPASS) as soon as the controller meets the family's criteria, when
 the mark must go. A second test (not xfail) checks that each criterion was scored on real data
 (no failed row, a navigation long enough for the d band, the collision measure, the contact
