@@ -1053,7 +1053,7 @@ class FormationController:
             self._hold = None  # the bar lifted off before it rested: the landing law again
             return False
         aligned = self._gate_open or not (L.final_gate and L.final_hover > 0.0)
-        return aligned and meas.contact is not None and any(meas.contact)
+        return aligned and touching
 
     def _robot_carry(self, rp: dict):
         """Robots' commands while they carry the bar: the distance and the line's offset from the

@@ -269,22 +269,25 @@ class LandingGuard:
         return max(z0, L.h_r + L.final_hover) if L.final_hover > 0.0 else z0
 
     def _abort(self, e_xy: float, e_yaw: float, amp: float, lost: bool, contact: bool,
-               edges: list[tuple[float, float]] | None = None) -> str | None:
+               edges: list[tuple[float, float]] | None = None) -> tuple[str, bool] | None:
+        """(why, alignment) of an abort of the final descent, or None: ``alignment`` is True for
+        the x-y, yaw and swing thresholds (the ones ``realign`` may turn into a return to the
+        approach), False for lost platforms and a bar end at its platform's edge."""
         L = self.L
         k = L.go_around_factor
         if lost:
-            return "platforms lost"
+            return "platforms lost", False
         for j, (e, h) in enumerate(edges or ()):
             if e < L.platform_margin and h < 0.0:
                 where = "beyond" if e < 0.0 else "from"
                 return (f"bar end {j + 1} at the platform tops' level {abs(e) * 100:.1f} cm {where} its "
-                        f"platform's edge (margin {L.platform_margin * 100:.1f} cm)")
+                        f"platform's edge (margin {L.platform_margin * 100:.1f} cm)"), False
         if e_xy > k * L.touchdown_xy:
-            return f"bar {e_xy * 100:.1f} cm from the robots' midpoint (> {k * L.touchdown_xy * 100:.1f} cm)"
+            return f"bar {e_xy * 100:.1f} cm from the robots' midpoint (> {k * L.touchdown_xy * 100:.1f} cm)", True
         if e_yaw > k * L.touchdown_yaw:
-            return f"bar yaw {e_yaw:.3f} rad off the robots' line (> {k * L.touchdown_yaw:.3f} rad)"
+            return f"bar yaw {e_yaw:.3f} rad off the robots' line (> {k * L.touchdown_yaw:.3f} rad)", True
         if not contact and amp > k * L.touchdown_swing:
-            return f"swing {amp * 100:.1f} cm (> {k * L.touchdown_swing * 100:.1f} cm)"
+            return f"swing {amp * 100:.1f} cm (> {k * L.touchdown_swing * 100:.1f} cm)", True
         return None
 
     # ------------------------------------------------------------------------------------------
@@ -319,11 +322,11 @@ class LandingGuard:
                 self.phase = FINAL
             elif self.phase == FINAL and hb > L.clearance + 0.1:
                 self.phase = APPROACH
-            why = self._abort(e_xy, e_yaw, amp, lost, x.contact, edges) if self.phase == FINAL else None
-            if why is None and lost:
-                why = "platforms lost"
-            if (why is not None and L.realign and not lost and not x.contact and hb >= L.touchdown_height
-                    and not why.startswith("bar end")):
+            ab = self._abort(e_xy, e_yaw, amp, lost, x.contact, edges) if self.phase == FINAL else None
+            if ab is None and lost:
+                ab = ("platforms lost", False)
+            why, alignment = ab if ab is not None else (None, False)
+            if why is not None and L.realign and alignment and not x.contact and hb >= L.touchdown_height:
                 # above the touchdown height, touching nothing: back to the approach (the funnel's
                 # floor lifts the reference to the clearance), no go-around spent
                 self.phase = APPROACH
