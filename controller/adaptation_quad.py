@@ -37,16 +37,34 @@ cascade above):
   dynamics m a − T R ẑ_b + m g ẑ (measured acceleration, thrust 4 k_T Ω̄² from the measured mean
   rotor speed; plus the modelled drag of the measured velocity when the drag is fed forward) is
   the force at the attachment point; low-passed with τ it replaces the constant hint ``f_ext``
-  on ``load_observer_axes`` ("vertical": the thrust takes a weight change — the bar set down —
+  on ``load_observer_axes``. Vertically the thrust takes a weight change — the bar set down —
   within τ instead of the integrator's seconds; it also damps the ≈ 23 rad/s mode of the vehicle
-  mass on the stiff cable, c ≈ k/(τ ω²)). "all" cancels the horizontal cable pull as well, which
-  makes the vehicle stiff against it (no swing damping from its compliance): not for slung loads.
+  mass on the stiff cable, c ≈ k/(τ ω²). "all" (the default) cancels the horizontal external
+  force as well — the cable's pull and the gusts' drag on the vehicle — so the quad follows its
+  velocity command, whatever pulls it, behind only τ + τ_m + Δt (a high-pass of the force:
+  ≈ 0.12 of a pull at an 8 s period reaches the velocity loop, against the PI's
+  |s/(s² + k_v s + k_vi)| alone). It then behaves as the kinematic UAVs that the controller's
+  anti-sway (``controller.sway_damping``) is derived for: the bar's swing is damped by that
+  term, not by the vehicle's compliance. Reason (issue 14): with "vertical" the velocity PI left
+  ≈ 0.045 m/s of tracking error at periods beyond 4 s in Dryden σ ≈ 1 m/s, which the landing
+  x-y rows (slope ≈ 0.19/s on the measured bar) turned into ± 0.2 m of bar wander over the
+  platforms. "vertical" leaves the horizontal hint to the integrators.
 - ``moment_feedforward``: the moment r × f of that force (r the attachment point from the g.c.)
   is fed forward in the rate loop. Without it a side pull at the attachment point 0.25 m below
   the g.c. is held by the attitude loop on an attitude error that tilts the thrust against the
   pull: the vehicle is ≈ 6× stiffer against a cable than the X-Cell (1.6 rad/s: 10 vs 80 mm/s
   per N) and damps the bar's swing and torsion (≈ 1.6 rad/s) far less. With it and the observer
-  the horizontal admittance is the velocity loop's (≈ 60 mm/s/N at 1.6 rad/s).
+  on "vertical" the horizontal admittance is the velocity loop's (≈ 60 mm/s/N at 1.6 rad/s); on
+  "all" the observed pull itself is fed forward, and the moment with it. ``moment_force``
+  chooses the force whose moment is fed forward: "measured" (the default) takes the cable force
+  at the attachment point (``cable_force`` in the state: ``payload/attach/i``, a load cell at
+  the hook) when the state has it, "observed" the observer's estimate. The observer's residual
+  is the cable force plus the part of the drag the calm-air model misses (the wind's), and the
+  drag acts at the g.c., not at the hook: fed forward as a moment at the hook it is a torque of
+  0.25 m × ≈ 30 N ≈ 7.5 N m in an 8 m/s wind with 1 m/s gusts, beyond the rate integrators'
+  J·rate_i_max ≈ 1.6 N m, and the attitude then sat 0.24 rad short of its target (robustness-ci's
+  quad in crosswind: the vehicle tilted 0.35 rad for a target at the 0.6 rad limit and fell
+  1 m/s behind its command during the landing).
 - ``ref_tau_h`` > 0: 2-DOF velocity PI as in the X-Cell stage — the proportional term acts on
   (command − velocity), the integrators on (reference model − velocity), the reference a
   first-order lag of the command filtered in the heading frame (no steady lag on a command
@@ -103,7 +121,7 @@ class QuadCascadeParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True
     load_observer_axes: Annotated[
         Literal["vertical", "all"],
         Meta(description="axes the observer replaces the f_ext hint on: 'vertical' (z) or 'all' (x, y, z)"),
-    ] = "vertical"
+    ] = "all"
     load_observer_max: Annotated[
         float, Meta(gt=0.0, description="bound of each observed external-force component, N")
     ] = 100.0
@@ -114,6 +132,11 @@ class QuadCascadeParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True
     moment_feedforward: Annotated[
         bool, Meta(description="feed the moment of the external force about the g.c. forward into the rate loop")
     ] = True
+    moment_force: Annotated[
+        Literal["measured", "observed"],
+        Meta(description="force whose moment is fed forward: 'measured' (the cable force at the attachment point, "
+                         "state key cable_force, when given; else the observed one) or 'observed' (the observer's)"),
+    ] = "measured"
     ref_tau_h: Annotated[
         float, Meta(ge=0.0, description="time constant of the horizontal reference model seen by the integrators, s (0 = raw command)")
     ] = 0.8
@@ -221,8 +244,11 @@ class QuadAdaptation:
         - ``dt``: time since the previous call (s, >= 0; 0 = evaluate without integrating).
         - ``cmd``: (4,) [vx, vy, vz (world ENU, m/s), ψ̇ (rad/s)].
         - ``state``: vehicle state dict (``position``, ``velocity`` world ENU; ``quaternion``
-          [w, x, y, z] body FLU→world ENU; ``angular_velocity`` body FLU; ``yaw``); other keys
-          are not used.
+          [w, x, y, z] body FLU→world ENU; ``angular_velocity`` body FLU; ``yaw``; optional
+          ``acceleration`` world ENU m/s², ``rotor_speed`` rad/s (the observer),
+          ``attach_point`` world ENU m, ``cable_force`` (3,) world ENU N, the cable's force on
+          the vehicle at the attachment point (the moment feed-forward)); other keys are not
+          used.
         - ``f_ext``: optional (3,) world ENU force (N) expected at the attachment point (a known
           static load): its opposite is added to the thrust vector (feed-forward).
         - ``wind``: accepted for interface symmetry with the X-Cell stage; not used.
@@ -264,6 +290,8 @@ class QuadAdaptation:
         if c.load_observer_tau > 0.0:
             f_ext = self._observe(dt, state, f_ext, v, R, Rz)
             f_moment = self.f_obs
+        if c.moment_force == "measured" and state.get("cable_force") is not None:
+            f_moment = state["cable_force"]
 
         # --- velocity loops (heading frame P, world-frame I) ---------------------------
         e = v_c - v

@@ -6,7 +6,9 @@ Params: ``index`` (int, 1-based UAV index i; vehicle ``[uav.i]``), ``cmd_topic``
 the integrators take the rest).
 
 Inputs: ``cmd_topic`` (:class:`UavCmdVel`, world velocity command and yaw rate),
-``uav/{i}/state`` (:class:`UavState`).
+``uav/{i}/state`` (:class:`UavState`), ``payload/attach/{i}`` (:class:`PayloadAttach`: the
+cable's force on the vehicle, a load cell at the hook; optional — absent in a run without a
+payload — and given to the stage as the state's ``cable_force``).
 Outputs: ``uav/{i}/actuators`` (:class:`UavActuators`), ``uav/{i}/attitude_target``
 (:class:`UavAttitudeTarget`).
 
@@ -25,7 +27,7 @@ from __future__ import annotations
 
 import copy
 
-from barlift.bus.messages import UavActuators, UavAttitudeTarget, UavCmdVel, UavState
+from barlift.bus.messages import PayloadAttach, UavActuators, UavAttitudeTarget, UavCmdVel, UavState
 from barlift.bus.node import Node
 from barlift.controller.adaptation import make_adaptation
 from barlift.sims.vehicles import make_vehicle, node_index
@@ -81,7 +83,8 @@ class AutopilotNode(Node):
         self.state_topic = f"uav/{i}/state"
         self.act_topic = f"uav/{i}/actuators"
         self.target_topic = f"uav/{i}/attitude_target"
-        self.inputs = {self.cmd_topic: UavCmdVel, self.state_topic: UavState}
+        self.attach_topic = f"payload/attach/{i}"
+        self.inputs = {self.cmd_topic: UavCmdVel, self.state_topic: UavState, self.attach_topic: PayloadAttach}
         self.outputs = {self.act_topic: UavActuators, self.target_topic: UavAttitudeTarget}
         self.adaptation = None
         #: the last outputs (actuator fields, target quaternion, yaw rate, thrust), re-sent with a
@@ -182,5 +185,9 @@ class AutopilotNode(Node):
                     dt, cmd, st.velocity, st.quaternion, st.angular_velocity, _ZERO3 if acc is None else acc,
                     self.f_ff))
             else:
-                self._last = self._fields(*self.adaptation.update(dt, cmd, state_dict(st), f_ext=self.f_ff))
+                sd = state_dict(st)
+                att = inputs.get(self.attach_topic)
+                if att is not None:
+                    sd["cable_force"] = att.force
+                self._last = self._fields(*self.adaptation.update(dt, cmd, sd, f_ext=self.f_ff))
         return self._messages(self._last)

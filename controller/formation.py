@@ -62,6 +62,9 @@ extra terms of the law off at once, README "Terms beyond the paper's law"):
   each bar end against its platform's edges, the touchdown carry ended by a bar that bounced
   off, an alignment abort above the touchdown height sent back to the approach instead of a
   go-around (LandingParams; controller/landing.py).
+- ``controller.gamma2_rate_max`` [0.6 rad/s; 0 = paper]: the navigation's bar-yaw reference
+  γ2* turns at most this fast (near-stops of the trajectory turn its tangent at up to 3 rad/s;
+  ControllerParams gives the derivation from the d margin and the vehicles' lag).
 - ``controller.d_margin`` [0.25 m; 0 = paper]: the d task acts outside [d_min + margin,
   d_max − margin], so that vehicles lagging their commands keep the real d inside the band.
 - ``controller.rendezvous``, ``controller.floor``, ``controller.trajectory.end``: the rendezvous
@@ -160,6 +163,18 @@ class ControllerParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True)
     k_gamma2: Annotated[list[Gain], Meta(min_length=2, max_length=2, description="(k_γ2,1 rad/s, k_γ2,2)")] = (
         msgspec.field(default_factory=lambda: [0.5, 0.75])
     )
+    #: bound of the rate of the bar-yaw reference γ2* in navigation (rad/s; 0 = the paper's
+    #: γ2* = atan2(ẏ_ℓ*, ẋ_ℓ*) with its rate as it is). Where the trajectory slows to a near-stop
+    #: (the lissajous' turning points, 0.03–0.04 m/s) its tangent turns at up to 3.2 rad/s, and the
+    #: γ2 row's feed-forward γ̇2* then commands the UAVs across the bar's line at (d/2)·γ̇2* ≈
+    #: 3–4 m/s. Vehicles lagging their command by τ_v run straight on along the tangent while the
+    #: reference turns, and drift outward by ≈ (r ω τ_v)²/(2r) at radius r = d/2: d rose to
+    #: 6.5–7.4 m (robustness families' d-band failures). Keeping that drift inside the d band's
+    #: margin δ (d_margin) bounds ω ≤ √(2δ/r)/τ_v = √(2·0.25/2)/0.8 ≈ 0.6 rad/s for the slowest
+    #: vehicle lag (0.8 s); the paper's eight turns at most 0.20 rad/s, so it never meets it.
+    #: The reference is then a rate-limited copy of γ2* (its rate clipped to the bound), which
+    #: rejoins γ2* once the tangent turns slower again.
+    gamma2_rate_max: Annotated[float, Meta(ge=0.0, description="bound of the bar-yaw reference's rate in navigation, rad/s (0 = paper)")] = 0.6
     # task 4: UAV yaws
     k_psi1: Annotated[list[Gain], Meta(min_length=2, max_length=2)] = msgspec.field(default_factory=lambda: [0.5, 0.75])
     k_psi2: Annotated[list[Gain], Meta(min_length=2, max_length=2)] = msgspec.field(default_factory=lambda: [0.5, 0.75])
@@ -264,10 +279,11 @@ class ControllerParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True)
     def literal(self) -> ControllerParams:
         """These parameters with every term beyond the paper's law (19) off (``law = "paper"``):
         d_margin 0, d_band "task", A_ℓ gain 1, no anti-sway (sway_damping, lead, washout 0), no
-        wind/load feed-forward. The gains, the trajectory, the rendezvous and the floor stay."""
+        wind/load feed-forward, no bound of the bar-yaw reference's rate. The gains, the
+        trajectory, the rendezvous and the floor stay."""
         return msgspec.structs.replace(
             self, d_margin=0.0, d_band="task", a_l_gain=1.0, sway_damping=[0.0] * 5, sway_lead=0.0, sway_washout=0.0,
-            d_observer_tau=0.0, d_centering=0.0)
+            d_observer_tau=0.0, d_centering=0.0, gamma2_rate_max=0.0)
 
     def rho(self, t: float) -> float:
         """UAV 1's weight share ρ at time t (s)."""
@@ -480,6 +496,8 @@ class LandingParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     #: 30, 10.1, 10.8 cm and a landing that did not settle): the rows on the quadrotors'
     #: suspension with its 0.5/s slope did not hold their bar as the X-Cells' (whose own
     #: response is the 0.8 s lag the slope is derived for); the mechanism is not identified yet.
+    #: (Measured before the quads' horizontal load observer and measured cable moment, with
+    #: which they follow their commands within ≈ 0.05 m/s; not re-measured on the family since.)
     xy_blend_tau: Annotated[float, Meta(ge=0.0, description="τ_b: low-pass of the bar's offset under the suspension in the landing x-y rows, s (0 = off; unset: the vehicles' own, 4 s X-Cell, 0 otherwise)")] | None = None
     xy_blend_gain: Annotated[float, Meta(gt=0.0, description="slope of the landing x-y rows on the complementary bar estimate, 1/s (saturation k_lx,1 / k_ly,1)")] = 0.5
     unload_fraction: Annotated[float, Meta(gt=0.0, lt=0.5, description="settled: cable force target, share of the bar weight")] = 0.05
@@ -684,8 +702,28 @@ def _sway_gain(q, e, lB, lC, attach_offset, lam, d, gamma2, J_d, J_gamma1, J_gam
 
 
 @njit(cache=True)
+def _rate_bound(state, ref, ref_dot, dt, w_max):
+    """A rate-limited copy of the line angle ``ref`` (rad, modulo π: the bar's line; its rate
+    ``ref_dot`` rad/s): the value moves toward ``ref`` the short way modulo π by at most
+    ``w_max``·``dt`` per call and is ``ref`` itself whenever within reach; ``state`` (1,) holds
+    it between calls (NaN: none yet, start at ``ref``). A tangent that turns back through a
+    near-stop (by ≈ π) is then a small turn of the line, as the γ2 row's error (modulo π) sees
+    it. Returns (value rad, rate rad/s): ``ref_dot`` clipped to ±``w_max`` when the value is
+    ``ref``, ±``w_max`` while it catches up. (controller.gamma2_rate_max)"""
+    if math.isnan(state[0]):
+        state[0] = ref
+    step = tk.nb_wrap_pi(ref - state[0])
+    if abs(step) <= w_max * dt:
+        state[0] = ref
+        return ref, min(max(ref_dot, -w_max), w_max)
+    w = w_max if step > 0.0 else -w_max
+    state[0] = tk.nb_wrap_2pi(state[0] + w * dt)
+    return state[0], w
+
+
+@njit(cache=True)
 def _nav_core(D, sp, vhat, psi_prev, half, q, xl, bar_yaw, d, Jm, X, J_V, V, A_V, g1_t, g1_dot_star, sway, has_sway,
-              K, band, solve, d_ff):
+              K, band, solve, d_ff, g2_state, dt, g2_rate_max):
     """The navigation stage (paper Section 4.1, NOTES §5) in one call: the references of
     :func:`_uav_refs` (D, sp, vhat, psi_prev, half as there), the task errors d̃ (13), z̃_ℓ, x̃_ℓ,
     ỹ_ℓ (measured bar centre xl), γ̃2 (measured bar yaw, modulo π), ψ̃_i (modulo 2π) and γ̃1
@@ -706,8 +744,12 @@ def _nav_core(D, sp, vhat, psi_prev, half, q, xl, bar_yaw, d, Jm, X, J_V, V, A_V
     K: [k_V, k_d (2), k_ℓz (2), k_ℓx (2), k_ℓy (2), k_γ2 (2), k_ψ1 (2), k_ψ2 (2), d band (2)].
     Returns (J (m, 8), b (m,), contributions (4, 8), task velocities (4, 8), out (29,)) with
     out = [v_c (8), d̃, γ̃1, z̃_ℓ, x̃_ℓ, ỹ_ℓ, γ̃2, ψ̃1, ψ̃2, the 12 values of :func:`_uav_refs`, m1]
-    (m1 = rows of task 1; v_c, contributions and task velocities zero without solve)."""
+    (m1 = rows of task 1; v_c, contributions and task velocities zero without solve).
+    With g2_rate_max > 0 (rad/s) γ2* and γ̇2* are those of :func:`_rate_bound` (state g2_state
+    (1,), step dt s), in the γ2 row and in out."""
     refs = _uav_refs(D, sp, vhat, psi_prev, half)
+    if g2_rate_max > 0.0:
+        refs[0], refs[1] = _rate_bound(g2_state, refs[0], refs[1], dt, g2_rate_max)
     g2s_dot = refs[1]
     d_t = ns.nb_d_band_error(d, K[15], K[16])
     ex, ey, ez = D[0, 0] - xl[0], D[0, 1] - xl[1], D[0, 2] - xl[2]
@@ -880,6 +922,7 @@ class FormationController:
         self.t_prev: float | None = None
         self._vhat = np.array([math.cos(self.p.trajectory.heading), math.sin(self.p.trajectory.heading)])
         self._psi_prev = np.full(2, np.nan)  # last UAV yaw references (NaN: none yet)
+        self._g2_ref = np.full(1, np.nan)  # the rate-bounded bar-yaw reference (gamma2_rate_max)
         self._z_td: float | None = None  # the touchdown ramp's reference (m)
         self._hold: dict | None = None
         self._gate_open = True  # the landing guard's final gate at the last step (LandingParams.final_hover)
@@ -1267,7 +1310,7 @@ class FormationController:
         J, b, contrib, vk, out = _nav_core(
             D, math.hypot(D[1, 0], D[1, 1]), self._vhat, self._psi_prev, 0.5 * self.d_ref, q, xl, bar_yaw, f.d,
             *model, pot.J_V, pot.V, pot.A_V, g1_t, g1_dot_star, self._zero5 if sway is None else sway,
-            sway is not None, self._K, p.d_band == "constraint", paper, d_ff)
+            sway is not None, self._K, p.d_band == "constraint", paper, d_ff, self._g2_ref, dt, p.gamma2_rate_max)
         o = out.tolist()
         r1 = int(o[28])
         r2, r3 = r1 + 3, r1 + 6

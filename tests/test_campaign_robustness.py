@@ -21,7 +21,16 @@ default, halves the error, 0.56 m median, and does not land them either), and wi
 hover, the robots' line on the path and the X-Cells' complementary bar estimate of 2026-12-22
 (all four incomplete, 0.68–1.24 m off at the end), and with the platform-edge test, the carry's
 lift-off and the realign of 2026-12-22 night (all four incomplete, 0.68–1.23 m off; the
-family itself: 191/200 X-Cell variants). Hence the strict xfail below — the test runs,
+family itself: 191/200 X-Cell variants). With the quadrotors' horizontal load observer, the
+moment of the measured cable force and the bar-yaw reference's rate bound of 2026-12-24 the
+quad's high switch with a rendezvous settles (6.4 cm off at 118.3 s); the other three stay
+incomplete, 0.66–1.09 m off at the end (the family: 197/200 quad variants). In these
+landings the vehicles follow their commands (quad: 0.05 m/s), and the commands are what
+leaves the bar off: the anti-sway and landing swing-damping terms feed the bar's offset under
+its suspension back through 4 s washouts, and the lean in the 8 m/s wind changes with the
+slow Dryden gusts (± 0.1 m over 10–30 s); each term moves the suspension by ≈ c·τ_w = 4 m
+per metre of lean change, against the x-y row's 0.19/s (quad v0003 at 80 s, 0.72 m off: row
++0.13 m/s, anti-sway −0.09 m/s, swing damping −0.07 m/s). Hence the strict xfail below — the test runs,
 and turns into a failure (XPASS) as soon as the controller meets the family's criteria, when
 the mark must go. A second test (not xfail) checks that each criterion was scored on real data
 (no failed row, a navigation long enough for the d band, the collision measure, the contact
@@ -73,7 +82,7 @@ def test_robustness_ci_variants_run_and_are_scored_on_real_data(ci_rows):
 
 
 @pytest.mark.xfail(strict=True, reason="issue 14 open: the landing does not complete in 8 m/s wind with Dryden "
-                   "sigma = 1 m/s (robustness-ci: every variant incomplete on the controller of 2026-12-22)")
+                   "sigma = 1 m/s (robustness-ci: three of four variants incomplete on the controller of 2026-12-24)")
 def test_robustness_ci_campaign_every_hard_variant_succeeds(ci_rows):
     camp, rows = ci_rows
     bad = [(r["variant"], camp.variants[r["index"]].values, r["outcome"], r["reason"],

@@ -291,3 +291,38 @@ def test_landing_xy_rows_on_the_complementary_bar_estimate():
     assert e_blend < L.touchdown_xy, e_blend
     assert swing_blend < 0.01, swing_blend  # rad: the swing from the 3 m approach decayed
     assert r["settled_time"] is not None
+
+
+#: a lissajous of the robustness family (robustness-quad v0042) whose reference slows to
+#: 0.03 m/s at t ≈ 23.8 s, where its tangent turns at 3.2 rad/s
+NEAR_STOP = dict(kind="lissajous", period=84.835, center=[-1.240, 0.335, 11.795], amplitude=[6.335, 7.462, 0.0],
+                 frequency=[0.5, 1.5, 0.0], phase=[-2.576, -1.072, 0.0], drift=[0.0, 0.0, -6.084])
+
+
+@pytest.mark.parametrize("w_max", [0.6, 0.0])
+def test_bar_yaw_reference_rate_bound_at_a_near_stop(w_max):
+    """Through the trajectory's near-stop the UAV line turns at most at the γ2 row's bound:
+    the reference's rate (``gamma2_rate_max``) plus the row's own saturation k_γ2,1, plus the
+    anti-sway yaw term (≤ 0.5/s × the bar's small torsion here: 0.1 rad/s allowed). With the
+    bound off (the paper's γ2*) the line follows the tangent's 3.2 rad/s: each UAV crosses it
+    at (d/2)·γ̇ ≈ 6 m/s, which vehicles lagging their commands cannot follow (the d-band
+    failures of the robustness families)."""
+    from barlift.sims.paths import BarTrajectory, BarTrajectoryParams
+
+    tr = BarTrajectoryParams(**NEAR_STOP)
+    ts = np.arange(0.0, 40.0, 0.01)
+    rate = [abs(D[1, 0] * D[2, 1] - D[1, 1] * D[2, 0]) / max(float(D[1, :2] @ D[1, :2]), 1e-12)
+            for D in (BarTrajectory(tr).evaluate(t) for t in ts)]
+    assert max(rate) > 3.0  # the reference itself: the tangent's turn at the near-stop
+    p = ControllerParams(trajectory=tr, gamma2_rate_max=w_max)
+    r = run_harness(p, obstacles=None, wind=None, robots=False, duration=40.0)
+    q = r["q"]
+    line = np.unwrap(np.arctan2(q[:, 1] - q[:, 5], q[:, 0] - q[:, 4]))
+    turn = np.abs(np.gradient(line, r["t"]))
+    bound = w_max + p.k_gamma2[0] + 0.1
+    print(f"gamma2_rate_max = {w_max}: UAV line turned at up to {turn.max():.2f} rad/s (bound {bound:.2f}); "
+          f"d in [{r['d'].min():.2f}, {r['d'].max():.2f}] m")
+    if w_max > 0.0:
+        assert turn.max() <= bound
+    else:
+        assert turn.max() > 2.0

@@ -297,17 +297,18 @@ def test_state_attach_point_velocity_and_acceleration():
 
 # ------------------------------------------- external-force observer, moment feed-forward, 2-DOF
 def hover_under(cas, force, t_on=1.0, T=3.0, rho=1.151, g=9.7917):
-    """Hover on a zero command; ``force`` (3,) world N at the attach point from ``t_on``.
+    """Hover on a zero command; ``force`` (3,) world N (or a function of t returning it) at the
+    attach point from ``t_on``.
     Returns (t, positions, observer estimates or None, attitude-target errors in rad)."""
     p = QuadParams()
     q = Quad(p, rho=rho, g=g, position=[0.0, 0.0, 10.0], velocity=[0.0, 0.0, 0.0], yaw=0.4, attach_offset=0.25)
     a = QuadAdaptation(cas, p, rho=rho, g=g)
-    f_on = np.asarray(force, dtype=float)
+    f_on = None if callable(force) else np.asarray(force, dtype=float)
     ts, ps, fo, att = [], [], [], []
     for k in range(round(T / AP_DT)):
         t = k * AP_DT
         act, tgt = a.update(AP_DT, np.zeros(4), q.state())
-        f = f_on if t >= t_on - 1e-9 else np.zeros(3)
+        f = (np.asarray(force(t), dtype=float) if f_on is None else f_on) if t >= t_on - 1e-9 else np.zeros(3)
         for _ in range(round(AP_DT / UAV_DT)):
             q.step(UAV_DT, act, f, None)
         s = q.state()
@@ -349,6 +350,36 @@ def test_observer_takes_a_vertical_load_step_within_its_time_constant():
     assert np.allclose(fo[-1], [4.0, -3.0, -load], atol=0.3)
 
 
+def test_horizontal_observer_rejects_a_slow_side_pull():
+    """A side pull F sin ωt at the attach point (a gust on the vehicle, the bar's drag through
+    its cable) at a period of 8 s, the band where the quads' velocity loops let the bar wander
+    over the platforms (issue 14). The velocity PI alone ('vertical': the observer leaves the
+    horizontal axes to the integrators) answers with a velocity error of (F/m)·|s/(s² + k_v s +
+    k_vi)| at s = jω, 0.36 m/s for 8 N on the 8 kg vehicle. With 'all' the pull reaches the
+    velocity loop only through the observer's lag τ, the motor lag τ_m and one update Δt in
+    series: a high-pass of the force, |jωτ'/(1 + jωτ')| ≈ 0.12 of it at τ' = 0.155 s; the
+    bound below allows twice that for the attitude loop's own lag."""
+    F, period, T = 8.0, 8.0, 26.0
+    w = 2.0 * math.pi / period
+    pull = lambda t: [F * math.sin(w * (t - 1.0)), 0.0, 0.0]  # noqa: E731 - a force history
+    c = QuadCascadeParams()
+    amp = {}
+    for axes in ("vertical", "all"):
+        cas = _plain(load_observer_tau=0.1, load_observer_axes=axes, moment_feedforward=True)
+        t, p, _, _ = hover_under(cas, pull, T=T)
+        v = np.gradient(p[:, 0], t)
+        late = t >= T - 2 * period  # two periods, after the integrators' transient
+        amp[axes] = 0.5 * (v[late].max() - v[late].min())
+    s = 1j * w
+    pi_amp = F / QuadParams().mass * abs(s / (s * s + c.k_v[0] * s + c.k_vi[0]))
+    tau_s = 0.1 + QuadParams().motor_time_constant + AP_DT
+    hp = abs(s * tau_s / (1.0 + s * tau_s))
+    print(f"8 N side pull at 8 s: velocity error {amp['vertical']:.3f} m/s with the PI alone (predicted "
+          f"{pi_amp:.3f}), {amp['all']:.3f} m/s with the horizontal observer (bound {2 * hp * pi_amp:.3f})")
+    assert amp["vertical"] == pytest.approx(pi_amp, rel=0.3)
+    assert amp["all"] < 2.0 * hp * pi_amp
+
+
 def test_moment_feedforward_keeps_the_attitude_under_a_side_pull():
     """A side pull F at the attach point (0.25 m below the g.c.) is a moment 0.25 F: without its
     feed-forward the attitude loop holds it on an attitude error ≈ 0.25 F / (J k_att k_rate)
@@ -369,6 +400,42 @@ def test_moment_feedforward_keeps_the_attitude_under_a_side_pull():
     assert att0.max() == pytest.approx(est, rel=0.5)
     assert att1.max() < 0.5 * att0.max()
     assert att1[late].max() < 0.25 * att0[late].max()
+
+
+@pytest.mark.parametrize("moment_force", ["measured", "observed"])
+def test_moment_feedforward_of_the_measured_cable_force_in_wind(moment_force):
+    """Hovering under a 25 N cable load in an 8 m/s wind, the observer ('all') sees the cable
+    force plus the wind's drag (2·8 + ½ρ·0.25·8² ≈ 25 N along the wind). The drag acts at the
+    g.c., the cable at the hook 0.25 m below. With ``moment_force = "observed"`` the moment of
+    the whole residual is fed forward: a spurious 0.25 m × 25 N ≈ 6.2 N m, of which the rate
+    integrators hold at most J·rate_i_max = 1.6 N m; the rest stands on the rate and attitude
+    errors, θ_e ≈ (6.2 − 1.6)/(J k_rate k_att) ≈ 0.2 rad between the target and the vehicle.
+    With the measured cable force the moment is the cable's only and the error vanishes (the
+    rate integrator takes what the motor lag leaves)."""
+    p = QuadParams()
+    rho, g = 1.151, 9.7917
+    q = Quad(p, rho=rho, g=g, position=[0.0, 0.0, 10.0], velocity=[0.0, 0.0, 0.0], yaw=0.0, attach_offset=0.25)
+    c = QuadCascadeParams(moment_force=moment_force)
+    a = QuadAdaptation(c, p, rho=rho, g=g)
+    f_cable, wind = np.array([0.0, 0.0, -25.0]), np.array([8.0, 0.0, 0.0])
+    errs = []
+    for _ in range(round(6.0 / AP_DT)):
+        st = q.state()
+        st["cable_force"] = f_cable.tolist()
+        act, tgt = a.update(AP_DT, np.zeros(4), st, f_ext=f_cable)
+        for _ in range(round(AP_DT / UAV_DT)):
+            q.step(UAV_DT, act, f_cable, wind)
+        qd, qm = np.array(tgt["quaternion"]), np.array(q.state()["quaternion"])
+        errs.append(2.0 * math.acos(min(1.0, abs(float(qd @ qm)))))
+    late = float(np.mean(errs[-round(1.0 / AP_DT):]))
+    drag = p.drag_linear[0] * 8.0 + 0.5 * rho * p.drag_area[0] * 64.0
+    J = p.inertia[1]
+    spurious = max(0.0, 0.25 * drag - J * c.rate_i_max[1]) / (J * c.k_rate[1] * c.k_att[1])
+    print(f"moment of the {moment_force} force: attitude error {late:.3f} rad (spurious-moment estimate {spurious:.3f})")
+    if moment_force == "observed":
+        assert late == pytest.approx(spurious, rel=0.35)
+    else:
+        assert late < 0.1 * spurious
 
 
 def test_two_dof_reference_model_keeps_the_integrators_off_a_step():

@@ -255,7 +255,7 @@ def test_uav_node_ports_and_missing_inputs():
     assert np.allclose(s.velocity, 0.0, atol=1e-9) and np.allclose(s.position, [0.0, 0.0, 10.0], atol=1e-9)
     assert UavState.__struct_fields__ and all(getattr(s, f) is not None for f in UavState.__struct_fields__)
     ap = AutopilotNode("autopilot1", sc, {"index": 1})
-    assert ap.inputs == {"uav/1/cmd_vel": UavCmdVel, "uav/1/state": UavState}
+    assert ap.inputs == {"uav/1/cmd_vel": UavCmdVel, "uav/1/state": UavState, "payload/attach/1": PayloadAttach}
     assert ap.outputs == {"uav/1/actuators": UavActuators, "uav/1/attitude_target": UavAttitudeTarget}
 
 
