@@ -81,8 +81,9 @@ def test_robustness_ci_variants_run_and_are_scored_on_real_data(ci_rows):
     check_scored_on_real_data(ci_rows[1])
 
 
-@pytest.mark.xfail(strict=True, reason="issue 14 open: the landing does not complete in 8 m/s wind with Dryden "
-                   "sigma = 1 m/s (robustness-ci: three of four variants incomplete on the controller of 2026-12-24)")
+@pytest.mark.xfail(strict=True, reason="the landing does not complete in 8 m/s wind with Dryden sigma = 1 m/s "
+                   "through it (robustness-ci: three of four variants incomplete on the controller of 2026-12-24; "
+                   "the issue-14 families themselves: 193/200 X-Cell, 197/200 quad)")
 def test_robustness_ci_campaign_every_hard_variant_succeeds(ci_rows):
     camp, rows = ci_rows
     bad = [(r["variant"], camp.variants[r["index"]].values, r["outcome"], r["reason"],
