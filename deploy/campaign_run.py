@@ -103,14 +103,17 @@ def run_variant(name: str, text: str, criteria, wall_time_limit: float, record: 
     env_rec = os.environ.get("BARLIFT_RECORDER_PROCESS")
     os.environ["BARLIFT_RECORDER_PROCESS"] = "0"  # the recorder in this process: one core per task
     row: dict = {"variant": name}
+    row["node_id"] = row["node_ip"] = ""
     try:
         import ray
 
-        ctx = ray.get_runtime_context()
-        row["node_id"] = ctx.get_node_id()
-        row["node_ip"] = ray.util.get_node_ip_address()
-    except Exception:  # noqa: BLE001 - not in a Ray worker (tests, bench)
-        row["node_id"] = row["node_ip"] = ""
+        # outside Ray (a direct call: a bench, a one-variant script) get_runtime_context() would
+        # start a local Ray instance with its default, non-loopback sockets: ask first
+        if ray.is_initialized():
+            row["node_id"] = ray.get_runtime_context().get_node_id()
+            row["node_ip"] = ray.util.get_node_ip_address()
+    except Exception:  # noqa: BLE001 - no Ray here: the row names no node
+        pass
     tmp = tempfile.TemporaryDirectory(prefix="barlift-variant-")
     keep_dir = Path(rec_dir) if record != "none" else Path(tmp.name)
     keep_dir.mkdir(parents=True, exist_ok=True)
