@@ -34,7 +34,8 @@ class Adaptation(Protocol):
         ``cmd``: (4,) [vx, vy, vz (world ENU, m/s), ψ̇ (rad/s)]. ``state``: vehicle state dict
         (``position``, ``velocity``, ``quaternion`` [w, x, y, z] body FLU→world ENU,
         ``angular_velocity`` body FLU, ``yaw``, ``acceleration``, ``rotor_speed``,
-        ``attach_point``, ``attach_velocity``). Returns ``(actuators, attitude_target)``:
+        ``attach_point``, ``attach_velocity``; ``cable_force`` when :func:`cable_force_used`).
+        Returns ``(actuators, attitude_target)``:
         actuator dict with fields of :class:`barlift.bus.messages.UavActuators`, and
         ``{"quaternion": [w, x, y, z], "yaw_rate": rad/s, "thrust": N along body +z}``.
 
@@ -63,3 +64,14 @@ def make_adaptation(uav_section: Any, env_section: Any) -> Adaptation | None:
     if model == "kinematic":
         return None
     raise ValueError(f"uav model {model!r}: expected 'xcell', 'quad' or 'kinematic'")
+
+
+def cable_force_used(uav_section: Any) -> bool:
+    """Does the stage of ``[uav.N]`` read the measured cable force (state key ``cable_force``,
+    from ``payload/attach/N``)? The quadrotor's does when it feeds the moment of that force
+    forward (``quad_cascade.moment_feedforward`` with ``moment_force = "measured"``); the
+    X-Cell's never does."""
+    if uav_section.model != "quad":
+        return False
+    c = uav_section.quad_cascade
+    return c.moment_feedforward and c.moment_force == "measured"

@@ -6,9 +6,10 @@ Params: ``index`` (int, 1-based UAV index i; vehicle ``[uav.i]``), ``cmd_topic``
 the integrators take the rest).
 
 Inputs: ``cmd_topic`` (:class:`UavCmdVel`, world velocity command and yaw rate),
-``uav/{i}/state`` (:class:`UavState`), ``payload/attach/{i}`` (:class:`PayloadAttach`: the
-cable's force on the vehicle, a load cell at the hook; optional — absent in a run without a
-payload — and given to the stage as the state's ``cable_force``).
+``uav/{i}/state`` (:class:`UavState`), and ``payload/attach/{i}`` (:class:`PayloadAttach`: the
+cable's force on the vehicle, a load cell at the hook) only when the stage reads it
+(:func:`barlift.controller.adaptation.cable_force_used`); optional — absent in a run without a
+payload — and given to the stage as the state's ``cable_force``.
 Outputs: ``uav/{i}/actuators`` (:class:`UavActuators`), ``uav/{i}/attitude_target``
 (:class:`UavAttitudeTarget`).
 
@@ -29,7 +30,7 @@ import copy
 
 from barlift.bus.messages import PayloadAttach, UavActuators, UavAttitudeTarget, UavCmdVel, UavState
 from barlift.bus.node import Node
-from barlift.controller.adaptation import make_adaptation
+from barlift.controller.adaptation import cable_force_used, make_adaptation
 from barlift.sims.vehicles import make_vehicle, node_index
 
 _ACT_FIELDS = frozenset(f for f in UavActuators.__struct_fields__ if f not in ("t", "k"))
@@ -83,8 +84,11 @@ class AutopilotNode(Node):
         self.state_topic = f"uav/{i}/state"
         self.act_topic = f"uav/{i}/actuators"
         self.target_topic = f"uav/{i}/attitude_target"
-        self.attach_topic = f"payload/attach/{i}"
-        self.inputs = {self.cmd_topic: UavCmdVel, self.state_topic: UavState, self.attach_topic: PayloadAttach}
+        self.inputs = {self.cmd_topic: UavCmdVel, self.state_topic: UavState}
+        #: the measured cable force's topic when the stage reads it, else None
+        self.attach_topic = f"payload/attach/{i}" if cable_force_used(self.cfg) else None
+        if self.attach_topic is not None:
+            self.inputs[self.attach_topic] = PayloadAttach
         self.outputs = {self.act_topic: UavActuators, self.target_topic: UavAttitudeTarget}
         self.adaptation = None
         #: the last outputs (actuator fields, target quaternion, yaw rate, thrust), re-sent with a
@@ -186,7 +190,7 @@ class AutopilotNode(Node):
                     self.f_ff))
             else:
                 sd = state_dict(st)
-                att = inputs.get(self.attach_topic)
+                att = inputs.get(self.attach_topic) if self.attach_topic is not None else None
                 if att is not None:
                     sd["cable_force"] = att.force
                 self._last = self._fields(*self.adaptation.update(dt, cmd, sd, f_ext=self.f_ff))

@@ -296,21 +296,26 @@ def test_state_attach_point_velocity_and_acceleration():
 
 
 # ------------------------------------------- external-force observer, moment feed-forward, 2-DOF
-def hover_under(cas, force, t_on=1.0, T=3.0, rho=1.151, g=9.7917):
+def hover_under(cas, force, t_on=1.0, T=3.0, rho=1.151, g=9.7917, *, yaw=0.4, wind=None, hint=False,
+                measured=False):
     """Hover on a zero command; ``force`` (3,) world N (or a function of t returning it) at the
-    attach point from ``t_on``.
+    attach point from ``t_on``, in a steady ``wind`` (3,) world m/s (None: calm); ``hint``: the
+    force is also the stage's ``f_ext`` hint, ``measured``: the state's ``cable_force``.
     Returns (t, positions, observer estimates or None, attitude-target errors in rad)."""
     p = QuadParams()
-    q = Quad(p, rho=rho, g=g, position=[0.0, 0.0, 10.0], velocity=[0.0, 0.0, 0.0], yaw=0.4, attach_offset=0.25)
+    q = Quad(p, rho=rho, g=g, position=[0.0, 0.0, 10.0], velocity=[0.0, 0.0, 0.0], yaw=yaw, attach_offset=0.25)
     a = QuadAdaptation(cas, p, rho=rho, g=g)
     f_on = None if callable(force) else np.asarray(force, dtype=float)
     ts, ps, fo, att = [], [], [], []
     for k in range(round(T / AP_DT)):
         t = k * AP_DT
-        act, tgt = a.update(AP_DT, np.zeros(4), q.state())
         f = (np.asarray(force(t), dtype=float) if f_on is None else f_on) if t >= t_on - 1e-9 else np.zeros(3)
+        st = q.state()
+        if measured:
+            st["cable_force"] = f.tolist()
+        act, tgt = a.update(AP_DT, np.zeros(4), st, f_ext=f if hint else None)
         for _ in range(round(AP_DT / UAV_DT)):
-            q.step(UAV_DT, act, f, None)
+            q.step(UAV_DT, act, f, wind)
         s = q.state()
         ts.append(t + AP_DT)
         ps.append(s["position"])
@@ -413,20 +418,10 @@ def test_moment_feedforward_of_the_measured_cable_force_in_wind(moment_force):
     With the measured cable force the moment is the cable's only and the error vanishes (the
     rate integrator takes what the motor lag leaves)."""
     p = QuadParams()
-    rho, g = 1.151, 9.7917
-    q = Quad(p, rho=rho, g=g, position=[0.0, 0.0, 10.0], velocity=[0.0, 0.0, 0.0], yaw=0.0, attach_offset=0.25)
+    rho = 1.151
     c = QuadCascadeParams(moment_force=moment_force)
-    a = QuadAdaptation(c, p, rho=rho, g=g)
-    f_cable, wind = np.array([0.0, 0.0, -25.0]), np.array([8.0, 0.0, 0.0])
-    errs = []
-    for _ in range(round(6.0 / AP_DT)):
-        st = q.state()
-        st["cable_force"] = f_cable.tolist()
-        act, tgt = a.update(AP_DT, np.zeros(4), st, f_ext=f_cable)
-        for _ in range(round(AP_DT / UAV_DT)):
-            q.step(UAV_DT, act, f_cable, wind)
-        qd, qm = np.array(tgt["quaternion"]), np.array(q.state()["quaternion"])
-        errs.append(2.0 * math.acos(min(1.0, abs(float(qd @ qm)))))
+    _, _, _, errs = hover_under(c, [0.0, 0.0, -25.0], t_on=0.0, T=6.0, rho=rho, yaw=0.0, wind=[8.0, 0.0, 0.0],
+                                hint=True, measured=True)
     late = float(np.mean(errs[-round(1.0 / AP_DT):]))
     drag = p.drag_linear[0] * 8.0 + 0.5 * rho * p.drag_area[0] * 64.0
     J = p.inertia[1]

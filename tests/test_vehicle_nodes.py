@@ -257,6 +257,10 @@ def test_uav_node_ports_and_missing_inputs():
     ap = AutopilotNode("autopilot1", sc, {"index": 1})
     assert ap.inputs == {"uav/1/cmd_vel": UavCmdVel, "uav/1/state": UavState, "payload/attach/1": PayloadAttach}
     assert ap.outputs == {"uav/1/actuators": UavActuators, "uav/1/attitude_target": UavAttitudeTarget}
+    # the cable force only where the stage reads it: not the X-Cell's, not the quad's on the observed moment
+    for sets in (["uav.1.model=xcell"], ["uav.1.model=quad", 'uav.1.quad_cascade.moment_force="observed"']):
+        ap = AutopilotNode("autopilot1", load_steps(sets + ["uav.2.model=kinematic"]), {"index": 1})
+        assert ap.inputs == {"uav/1/cmd_vel": UavCmdVel, "uav/1/state": UavState}, sets
 
 
 def test_bad_node_config_errors():
