@@ -44,6 +44,7 @@ from mcap.writer import CompressionType, Writer
 
 from barlift.bus import codec, messages
 from barlift.bus.engine import Plan, recorded
+from barlift.bus.gcpolicy import freeze_heap
 
 from . import report
 
@@ -92,30 +93,43 @@ class FastMessages:
         return bool(ok)
 
     def add(self, channel_id: int, t: int, data: bytes, sequence: int) -> None:
+        """One message: :meth:`add_many` of it."""
+        self.add_many(((channel_id, t, data, sequence),))
+
+    def add_many(self, records) -> None:
+        """``add_message`` of each ``(channel_id, t, data, sequence)`` of ``records`` in turn
+        (log and publish time ``t``): the same statistics, chunk bounds, message index and
+        record bytes, with the lookups done once per batch (the recorder's write loop)."""
         st = self.stats
-        if st.message_count == 0:
-            st.message_start_time = t
-        else:
-            st.message_start_time = min(t, st.message_start_time)
-        st.message_end_time = max(t, st.message_end_time)
-        st.channel_message_counts[channel_id] += 1
-        st.message_count += 1
+        counts = st.channel_message_counts
+        head = _MSG_HEAD.pack
+        limit = self.chunk_size
         cb = self.cb
-        if cb.num_messages == 0:
-            cb.message_start_time = t
-        else:
-            cb.message_start_time = min(cb.message_start_time, t)
-        cb.message_end_time = max(cb.message_end_time, t)
-        idx = cb.message_indices.get(channel_id)
-        if idx is None:
-            idx = cb.message_indices[channel_id] = MessageIndex(channel_id=channel_id, records=[])
         buf = cb.record_writer._buffer
-        idx.records.append((t, buf.tell()))
-        cb.num_messages += 1
-        buf.write(_MSG_HEAD.pack(5, 22 + len(data), channel_id, sequence, t, t))
-        buf.write(data)
-        if buf.tell() > self.chunk_size:
-            self.finish_chunk()
+        write, tell = buf.write, buf.tell
+        indices = cb.message_indices
+        for channel_id, t, data, sequence in records:
+            if st.message_count == 0 or t < st.message_start_time:
+                st.message_start_time = t
+            if t > st.message_end_time:
+                st.message_end_time = t
+            counts[channel_id] += 1
+            st.message_count += 1
+            if cb.num_messages == 0 or t < cb.message_start_time:
+                cb.message_start_time = t
+            if t > cb.message_end_time:
+                cb.message_end_time = t
+            idx = indices.get(channel_id)
+            if idx is None:
+                idx = indices[channel_id] = MessageIndex(channel_id=channel_id, records=[])
+            idx.records.append((t, tell()))
+            cb.num_messages += 1
+            write(head(5, 22 + len(data), channel_id, sequence, t, t))
+            write(data)
+            if tell() > limit:
+                self.finish_chunk()  # a new chunk: a new buffer
+                buf = cb.record_writer._buffer
+                write, tell = buf.write, buf.tell
 
 
 class RecordFilter:
@@ -170,7 +184,8 @@ class Recorder:
         self._fast = FastMessages(self.w) if FastMessages.available(self.w) else None
         self.schemas: dict[str, int] = {}
         self.channels: dict[str, int] = {}
-        self.seq: dict[str, int] = {}
+        #: topic -> its write state (see _topic_state)
+        self._ts: dict[str, list] = {}
         self.lock = threading.Lock()
         self.heap: list = []
         # periodic topics recorded -> latest stamp delivered (for the reorder watermark)
@@ -204,32 +219,55 @@ class Recorder:
             self.channels[topic] = cid
         return cid
 
+    def _topic_state(self, topic: str) -> list:
+        """What writing a message of ``topic`` needs, looked up once: [channel id, next
+        sequence number, message type, whether the report's collector reads it]."""
+        ts = self._ts[topic] = [self._channel(topic), 0, None if topic == "run/meta" else codec.topic_type(topic),
+                                self.collector.wants(topic)]
+        return ts
+
     def _write(self, topic: str, t_ns: int, data: bytes) -> None:
-        msg = codec.decode(topic, data) if topic != "run/meta" else msgspec_decode_meta(data)
-        if topic == "controller/status":
-            self.last_status = msg
-        cid = self._channel(topic)
-        fast = self._fast
-        col = self.collector if self.collector.wants(topic) else None
-        live = self.live if topic != "run/meta" else None
-        if live is not None and not live.subscriptions and topic in live.channels and topic != "run/events":
-            # nobody subscribed (the usual case): the server only keeps the time
-            if t_ns > live.t_ns:
-                live.t_ns = t_ns
-            live = None
-        for m in msg if isinstance(msg, list) else (msg,):
-            seq = self.seq.get(topic, 0)
-            self.seq[topic] = seq + 1
-            js = codec.to_json(m)
-            if fast is not None:
-                fast.add(cid, t_ns, js, seq)
-            else:
+        self._write_many(((topic, t_ns, data),))
+
+    def _write_many(self, items) -> None:
+        """Write ``(topic, t_ns, bus bytes)`` items in their order: each decoded (one that does
+        not decode is dropped), to JSON, to the file (:class:`FastMessages`), the live server
+        and the report's collector."""
+        records = []
+        states = self._ts
+        enc = codec.to_json
+        col = self.collector
+        live = self.live
+        for topic, t_ns, data in items:
+            ts = states.get(topic) or self._topic_state(topic)
+            typ = ts[2]
+            try:
+                msg = codec.decode(topic, data, typ) if typ is not None else msgspec_decode_meta(data)
+            except codec.DecodeError:
+                continue
+            if topic == "controller/status":
+                self.last_status = msg
+            lv = live if typ is not None else None
+            if lv is not None and not lv.subscriptions and topic in lv.channels and topic != "run/events":
+                # nobody subscribed (the usual case): the server only keeps the time
+                if t_ns > lv.t_ns:
+                    lv.t_ns = t_ns
+                lv = None
+            for m in msg if isinstance(msg, list) else (msg,):
+                seq = ts[1]
+                ts[1] = seq + 1
+                js = enc(m)
+                records.append((ts[0], t_ns, js, seq))
+                if lv is not None:
+                    lv.log(topic, t_ns, js)
+                if ts[3]:
+                    col.take(topic, t_ns, js)
+        self.count += len(records)
+        if self._fast is not None:
+            self._fast.add_many(records)
+        else:
+            for cid, t_ns, js, seq in records:
                 self.w.add_message(cid, log_time=t_ns, publish_time=t_ns, data=js, sequence=seq)
-            if live is not None:
-                live.log(topic, t_ns, js)
-            if col is not None:
-                col.take(topic, t_ns, js)
-            self.count += 1
 
     # -- input -----------------------------------------------------------------------------
     def wants(self, topic: str, stamp: int | None) -> bool:
@@ -238,34 +276,41 @@ class Recorder:
 
     def put(self, topic: str, stamp: int | None, data: bytes) -> None:
         """A sample arrived (bus bytes)."""
-        if self.closed or not self.wants(topic, stamp):
+        self.put_many(((topic, stamp, data),))
+
+    def put_many(self, items) -> None:
+        """:meth:`put` of each ``(topic, stamp, bus bytes)`` of ``items`` in turn (a batch of
+        the bus or of the nodes' process: the lock taken once)."""
+        if self.closed:
             return
-        try:
-            if stamp is None:
-                stamp = int(round(codec.decode(topic, data).t / self.plan.tick))
-        except codec.DecodeError:
-            return
+        wants = self._filter.wants
+        tick = self.plan.tick
         with self.lock:
             if self.closed:
                 return
-            if topic.startswith("node/"):
-                try:
-                    self._write(topic, int(round(stamp * self.plan.tick * 1e9)), data)
-                except codec.DecodeError:
-                    pass
-                return
-            heapq.heappush(self.heap, (stamp, topic, data))
-            latest = self.latest
-            old = latest.get(topic)
-            if old is not None and stamp > old:
-                latest[topic] = stamp
-                if old == self._wm and topic not in self.finished_topics:
-                    self._wm_count -= 1
-                    if self._wm_count <= 0:
-                        self._recompute_watermark()
-            wm = self._wm if self._wm is not None else self.plan.end
-            if self.heap[0][0] <= wm:
-                self._flush(wm)
+            heap, latest, finished = self.heap, self.latest, self.finished_topics
+            for topic, stamp, data in items:
+                if not wants(topic, stamp):
+                    continue
+                if stamp is None:
+                    try:
+                        stamp = int(round(codec.decode(topic, data).t / tick))
+                    except codec.DecodeError:
+                        continue
+                if topic.startswith("node/"):
+                    self._write(topic, int(round(stamp * tick * 1e9)), data)
+                    continue
+                heapq.heappush(heap, (stamp, topic, data))
+                old = latest.get(topic)
+                if old is not None and stamp > old:
+                    latest[topic] = stamp
+                    if old == self._wm and topic not in finished:
+                        self._wm_count -= 1
+                        if self._wm_count <= 0:
+                            self._recompute_watermark()
+                wm = self._wm if self._wm is not None else self.plan.end
+                if heap[0][0] <= wm:
+                    self._flush(wm)
             if self.flush_every is not None and time.monotonic() - self._flushed_at > self.flush_every:
                 self._flushed_at = time.monotonic()
                 self.w.flush()  # the chunk so far, and the file, to disk (readable without the summary)
@@ -292,17 +337,18 @@ class Recorder:
         heap = self.heap
         end = self.plan.end
         tick = self.plan.tick
+        pop = heapq.heappop
         last, t_ns = None, 0
+        items = []
         while heap and heap[0][0] <= upto:
-            stamp, topic, data = heapq.heappop(heap)
+            stamp, topic, data = pop(heap)
             if stamp > end:
                 continue
             if stamp != last:
                 last, t_ns = stamp, int(round(stamp * tick * 1e9))
-            try:
-                self._write(topic, t_ns, data)
-            except codec.DecodeError:
-                pass
+            items.append((topic, t_ns, data))
+        if items:
+            self._write_many(items)
 
     def close(self, outcome: messages.RunOutcome | None = None) -> dict | None:
         """Write what is buffered (up to the run's end), then ``outcome`` (if given) on
@@ -548,6 +594,7 @@ def _recorder_child(conn, res, path: str, plan: Plan, meta, parent_ends=(), live
             return
     try:
         rec = Recorder(path, plan, meta, live=server)
+        freeze_heap()
         dec = msgspec.msgpack.Decoder()
         while True:
             try:
@@ -560,9 +607,7 @@ def _recorder_child(conn, res, path: str, plan: Plan, meta, parent_ends=(), live
                 if m.get("outcome") is not None:
                     outcome = codec.decode("run/outcome", m["outcome"])
                 break
-            put = rec.put
-            for topic, stamp, data in m:
-                put(topic, stamp, data)
+            rec.put_many(m)
     except BaseException as e:  # noqa: BLE001 - reported to the parent, the file still closed
         out["error"] = f"{type(e).__name__}: {e}"
     finally:

@@ -39,6 +39,7 @@ import zenoh
 import barlift
 from barlift.bus import codec
 from barlift.bus.engine import Abort, LocalTransport, ProcessEngine
+from barlift.bus.gcpolicy import freeze_heap
 from barlift.bus.messages import RunEvent, RunMeta
 from barlift.bus.runqueue import RunQueueWait
 from barlift.bus.session import key
@@ -544,6 +545,7 @@ class Launcher:
             finally:
                 loop_end.append(time.monotonic())
 
+        freeze_heap()
         th = threading.Thread(target=run_engine, name="barlift-engine", daemon=True)
         th.start()
         try:
@@ -706,8 +708,7 @@ class _MultiProcessRun:
         if topic.startswith("_rec/_batch/"):  # recorded samples of one process (see zenoh_transport)
             if rec is not None:
                 try:
-                    for tp, stamp, data in msgspec.msgpack.decode(sample.payload.to_bytes()):
-                        rec.put(tp, stamp, data)
+                    rec.put_many(msgspec.msgpack.decode(sample.payload.to_bytes()))
                 except Exception:  # noqa: BLE001 - never let a bad sample kill the Zenoh thread
                     pass
             return
@@ -902,6 +903,7 @@ class _MultiProcessRun:
     def go(self) -> None:
         """Send ``start`` (t0 on the wall clock) and start the launcher's own nodes; from now
         on the live server's commands go to the controller (every node is subscribed)."""
+        freeze_heap()  # the recorder's and the local nodes' loop
         t0 = time.time() + (0.2 if self.L.mode == "realtime" else 0.0)
         self.session.put(key(self.run_id, "_ctl/start"), str(t0).encode())
         session, command_key = self.session, key(self.run_id, "controller/command")

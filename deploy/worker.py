@@ -38,6 +38,7 @@ import msgspec
 import zenoh
 
 from barlift.bus.engine import Abort, ProcessEngine
+from barlift.bus.gcpolicy import freeze_heap
 from barlift.bus.session import TlsParams, key, link_lease, make_config
 from barlift.bus.shm_transport import transport_for
 from barlift.bus.watchdog import heartbeat_period
@@ -166,6 +167,7 @@ def run_worker(plan_doc: dict, proc: str) -> int:
         if engine.abort_reason:
             raise Abort(engine.abort_reason)
         threading.Thread(target=heartbeat, name="barlift-heartbeat", daemon=True).start()
+        freeze_heap()
         engine.start(t0[0])
         if mode == "realtime":
             engine._run_realtime(None)

@@ -8,7 +8,9 @@
 - ``XCell.state()`` (one njit call) against the same state built with the frames functions.
 - ``Payload.advance`` (the payload node's path) against ``Payload.step``: the same numbers.
 - ``Plan.topic_needed`` (residue table) against the needed-stamp rule evaluated directly.
-- The recorder's ``FastMessages`` writes the same MCAP bytes as ``Writer.add_message``.
+- The recorder's ``FastMessages`` (one message or a batch) writes the same MCAP bytes as ``Writer.add_message``.
+- ``freeze_heap`` (:mod:`barlift.bus.gcpolicy`) moves what is alive to the collector's permanent
+  generation, leaves cycles made afterwards collectable, and ``BARLIFT_GC_FREEZE=0`` turns it off.
 """
 
 from __future__ import annotations
@@ -170,7 +172,7 @@ def test_fast_mcap_messages_write_the_same_bytes(tmp_path):
     from barlift.bridges.recorder import FastMessages
 
     outs = []
-    for fast in (False, True):
+    for fast in (False, True, "many"):
         path = tmp_path / f"f{fast}.mcap"
         with open(path, "wb") as f:
             w = Writer(f, compression=CompressionType.ZSTD, chunk_size=2048)
@@ -179,13 +181,40 @@ def test_fast_mcap_messages_write_the_same_bytes(tmp_path):
             cids = [w.register_channel(f"t{i}", "json", sid) for i in range(3)]
             assert FastMessages.available(w)
             fm = FastMessages(w)
+            batch = []
             for k in range(600):
                 data = (b'{"k":%d,"v":"' % k) + b"x" * (k % 97) + b'"}'
                 cid, t, seq = cids[k % 3], 1000 * (k // 2), k // 3
-                if fast:
+                if fast == "many":  # batches of 1 to 12 messages, several chunks (2 KiB) apart
+                    batch.append((cid, t, data, seq))
+                    if len(batch) > k % 13:
+                        fm.add_many(batch)
+                        batch = []
+                elif fast:
                     fm.add(cid, t, data, seq)
                 else:
                     w.add_message(cid, log_time=t, data=data, publish_time=t, sequence=seq)
+            fm.add_many(batch)
             w.finish()
         outs.append(path.read_bytes())
-    assert outs[0] == outs[1]
+    assert outs[0] == outs[1] == outs[2]
+
+
+@pytest.mark.parametrize("env", ["1", "0"])
+def test_freeze_heap_freezes_the_heap_and_later_cycles_are_still_collected(env):
+    import os
+    import subprocess
+    import sys
+
+    code = ("import gc, weakref\nfrom barlift.bus.gcpolicy import freeze_heap\n"
+            "keep = [[i] for i in range(1000)]\nfreeze_heap()\nfrozen = gc.get_freeze_count()\n"
+            "class C: pass\nc = C(); c.me = c; w = weakref.ref(c); del c\ngc.collect()\n"
+            "print(frozen, w() is None)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True,
+                         env=dict(os.environ, BARLIFT_GC_FREEZE=env)).stdout.split()
+    frozen, collected = int(out[0]), out[1] == "True"
+    assert collected  # a reference cycle made after the freeze is collected
+    if env == "1":
+        assert frozen >= 1000  # at least the thousand lists alive at the call
+    else:
+        assert frozen == 0

@@ -1,0 +1,28 @@
+"""The garbage collector during a run's loop (one rule for every process of a run).
+
+A run's processes hold a large, long-lived heap before t = 0: numpy, scipy, numba and their
+compiled code, the nodes and their tables (a worker or the recorder process inherits the
+launcher's or the zygote's whole heap by fork). The loop then allocates a message object per
+sample and step. CPython's cyclic collector, at its default thresholds, collects the youngest
+generation every 700 allocations and from time to time runs a full pass over every tracked
+object, the inherited heap included: measured on the paper run's recorder, ~20 % of its CPU
+time. :func:`freeze_heap` moves every object alive at the loop's start to the permanent
+generation (``gc.freeze``: never scanned again, and no page of a forked child is written to
+by a scan), so that the collector only looks at what the loop allocates. Reference cycles
+made during the loop are still collected. ``BARLIFT_GC_FREEZE=0`` leaves the collector as it is.
+"""
+
+from __future__ import annotations
+
+import gc
+import os
+
+
+def freeze_heap() -> None:
+    """Freeze what is alive (see the module docstring); call it just before a run's loop
+    (in-process engine, worker, the launcher's recorder, recorder process). No collection
+    first: a full pass over the heap costs more at the start than the little garbage frozen
+    with it costs in memory."""
+    if os.environ.get("BARLIFT_GC_FREEZE", "1") == "0":
+        return
+    gc.freeze()
