@@ -317,12 +317,24 @@ class Barrier:
                 return False
             return all(self.everyone <= (self.heard.get(p, set()) | {p}) for p in self.everyone if p != self.me)
 
+    #: s between repeats of an unchanged hello
+    PERIOD = 0.05
+
     def wait(self, timeout: float, abort=None) -> None:
+        """Until every process has heard every other (:meth:`complete`). The hello goes out when
+        the set heard from grows and every :attr:`PERIOD` otherwise — not at every hello
+        received: with every process answering every hello at once, n processes kept each other
+        busy (about 30 % of a core each on 10 processes) and slowed the start they waited for."""
         deadline = time.monotonic() + timeout
+        sent = None
+        next_put = 0.0
         while True:
             with self.lock:
                 heard = sorted(set(self.heard) | {self.me})
-            self.pub.put(_JSON.encode(heard))
+            now = time.monotonic()
+            if heard != sent or now >= next_put:
+                self.pub.put(_JSON.encode(heard))
+                sent, next_put = heard, now + self.PERIOD
             if self.complete():
                 # a few more rounds so that everyone else sees us complete too
                 for _ in range(3):
@@ -337,7 +349,7 @@ class Barrier:
                 missing = sorted(self.everyone - set(self.heard) - {self.me})
                 raise TimeoutError(f"start barrier: no contact with {missing or 'all peers both ways'} after {timeout} s")
             with self.lock:
-                self.lock.wait(0.05)
+                self.lock.wait(max(0.001, next_put - time.monotonic()))
 
     def close(self) -> None:
         self.sub.undeclare()
