@@ -26,3 +26,11 @@ def freeze_heap() -> None:
     if os.environ.get("BARLIFT_GC_FREEZE", "1") == "0":
         return
     gc.freeze()
+
+
+def thaw_heap() -> None:
+    """Undo :func:`freeze_heap` (``gc.unfreeze``: the frozen objects back in the oldest
+    generation, collectable again); call it when the run's loop is over."""
+    if os.environ.get("BARLIFT_GC_FREEZE", "1") == "0":
+        return
+    gc.unfreeze()

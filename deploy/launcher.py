@@ -39,7 +39,7 @@ import zenoh
 import barlift
 from barlift.bus import codec
 from barlift.bus.engine import Abort, LocalTransport, ProcessEngine
-from barlift.bus.gcpolicy import freeze_heap
+from barlift.bus.gcpolicy import freeze_heap, thaw_heap
 from barlift.bus.messages import RunEvent, RunMeta
 from barlift.bus.runqueue import RunQueueWait
 from barlift.bus.session import key
@@ -572,6 +572,7 @@ class Launcher:
                 e = failure[0]  # a node raised: the run failed (its outcome says why)
                 return RunResult(False, f"node error: {type(e).__name__}: {e}", sim_time=engine.progress())
         finally:
+            thaw_heap()
             engine.close()
             prog.show(engine.progress(), self._stage(), force=True)
             prog.close()
@@ -1082,6 +1083,7 @@ class _MultiProcessRun:
         """Stop every process (terminate, then kill after 3 s), the zygote and the local
         engine; undeclare everything; close the session; remove the run's temporary files."""
         self.prog.close()
+        thaw_heap()
         children = self.children
         for c in children.values():
             if c.poll() is None:

@@ -47,6 +47,15 @@ def toy_runs(tmp_path_factory):
     return runs
 
 
+def test_runs_leave_the_heap_thawed(toy_runs):
+    """The heap each run freezes for its loop (bus/gcpolicy.py) is thawed when the run ends,
+    in-process and multi-process (the launcher's own recorder loop): a process that runs one
+    run after another (a campaign's Ray worker) still collects each run's reference cycles."""
+    import gc
+
+    assert gc.get_freeze_count() == 0
+
+
 def test_bit_identical_multiprocess_inprocess_twice(toy_runs):
     views = {k: deterministic_view(p) for k, p in toy_runs.items()}
     ref = views["mp1"]

@@ -10,7 +10,8 @@
 - ``Plan.topic_needed`` (residue table) against the needed-stamp rule evaluated directly.
 - The recorder's ``FastMessages`` (one message or a batch) writes the same MCAP bytes as ``Writer.add_message``.
 - ``freeze_heap`` (:mod:`barlift.bus.gcpolicy`) moves what is alive to the collector's permanent
-  generation, leaves cycles made afterwards collectable, and ``BARLIFT_GC_FREEZE=0`` turns it off.
+  generation, leaves cycles made afterwards collectable, ``thaw_heap`` undoes it, and
+  ``BARLIFT_GC_FREEZE=0`` turns both off.
 """
 
 from __future__ import annotations
@@ -201,7 +202,7 @@ def test_fast_mcap_messages_write_the_same_bytes(tmp_path):
 
 
 @pytest.mark.parametrize("env", ["1", "0"])
-def test_freeze_heap_freezes_the_heap_and_later_cycles_are_still_collected(env):
+def test_freeze_heap_freezes_the_heap_and_thaw_heap_undoes_it(env):
     import os
     import subprocess
     import sys
@@ -209,11 +210,13 @@ def test_freeze_heap_freezes_the_heap_and_later_cycles_are_still_collected(env):
     code = ("import gc, weakref\nfrom barlift.bus.gcpolicy import freeze_heap\n"
             "keep = [[i] for i in range(1000)]\nfreeze_heap()\nfrozen = gc.get_freeze_count()\n"
             "class C: pass\nc = C(); c.me = c; w = weakref.ref(c); del c\ngc.collect()\n"
-            "print(frozen, w() is None)\n")
+            "from barlift.bus.gcpolicy import thaw_heap\nthaw_heap()\n"
+            "print(frozen, w() is None, gc.get_freeze_count())\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True,
                          env=dict(os.environ, BARLIFT_GC_FREEZE=env)).stdout.split()
-    frozen, collected = int(out[0]), out[1] == "True"
+    frozen, collected, after_thaw = int(out[0]), out[1] == "True", int(out[2])
     assert collected  # a reference cycle made after the freeze is collected
+    assert after_thaw == 0  # thaw_heap: nothing frozen any more
     if env == "1":
         assert frozen >= 1000  # at least the thousand lists alive at the call
     else:
