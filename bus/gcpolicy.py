@@ -9,7 +9,11 @@ object, the inherited heap included: measured on the paper run's recorder, ~20 %
 time. :func:`freeze_heap` moves every object alive at the loop's start to the permanent
 generation (``gc.freeze``: never scanned again, and no page of a forked child is written to
 by a scan), so that the collector only looks at what the loop allocates. Reference cycles
-made during the loop are still collected. ``BARLIFT_GC_FREEZE=0`` leaves the collector as it is.
+made during the loop are still collected. A process that outlives its run (a campaign's Ray
+worker runs one variant after another in-process) calls :func:`thaw_heap` at the run's end:
+frozen objects are still freed by their reference counts, but frozen cycles (the engine and
+its runners refer to each other) would never be collected. ``BARLIFT_GC_FREEZE=0`` leaves the
+collector as it is.
 """
 
 from __future__ import annotations
