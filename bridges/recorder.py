@@ -132,6 +132,17 @@ class FastMessages:
                 write, tell = buf.write, buf.tell
 
 
+class _TopicState:
+    """The recorder's per-topic write state: MCAP channel id ``cid``, next sequence number
+    ``seq``, message type ``typ`` (None: ``run/meta``, decoded as RunMeta) and whether the
+    report's collector reads the topic (``collected``)."""
+
+    __slots__ = ("cid", "seq", "typ", "collected")
+
+    def __init__(self, cid: int, typ, collected: bool):
+        self.cid, self.seq, self.typ, self.collected = cid, 0, typ, collected
+
+
 class RecordFilter:
     """Which samples a run records: every sporadic topic, ``node/*/status`` and ``run/events``,
     and the periodic topics selected for recording at their record period (``[record]``)."""
@@ -184,8 +195,8 @@ class Recorder:
         self._fast = FastMessages(self.w) if FastMessages.available(self.w) else None
         self.schemas: dict[str, int] = {}
         self.channels: dict[str, int] = {}
-        #: topic -> its write state (see _topic_state)
-        self._ts: dict[str, list] = {}
+        #: topic -> its write state (_TopicState)
+        self._ts: dict[str, _TopicState] = {}
         self.lock = threading.Lock()
         self.heap: list = []
         # periodic topics recorded -> latest stamp delivered (for the reorder watermark)
@@ -219,11 +230,10 @@ class Recorder:
             self.channels[topic] = cid
         return cid
 
-    def _topic_state(self, topic: str) -> list:
-        """What writing a message of ``topic`` needs, looked up once: [channel id, next
-        sequence number, message type, whether the report's collector reads it]."""
-        ts = self._ts[topic] = [self._channel(topic), 0, None if topic == "run/meta" else codec.topic_type(topic),
-                                self.collector.wants(topic)]
+    def _topic_state(self, topic: str) -> _TopicState:
+        """What writing a message of ``topic`` needs, looked up once (:class:`_TopicState`)."""
+        ts = self._ts[topic] = _TopicState(self._channel(topic), None if topic == "run/meta" else codec.topic_type(topic),
+                                           self.collector.wants(topic))
         return ts
 
     def _write(self, topic: str, t_ns: int, data: bytes) -> None:
@@ -240,7 +250,7 @@ class Recorder:
         live = self.live
         for topic, t_ns, data in items:
             ts = states.get(topic) or self._topic_state(topic)
-            typ = ts[2]
+            typ = ts.typ
             try:
                 msg = codec.decode(topic, data, typ) if typ is not None else msgspec_decode_meta(data)
             except codec.DecodeError:
@@ -254,13 +264,13 @@ class Recorder:
                     lv.t_ns = t_ns
                 lv = None
             for m in msg if isinstance(msg, list) else (msg,):
-                seq = ts[1]
-                ts[1] = seq + 1
+                seq = ts.seq
+                ts.seq = seq + 1
                 js = enc(m)
-                records.append((ts[0], t_ns, js, seq))
+                records.append((ts.cid, t_ns, js, seq))
                 if lv is not None:
                     lv.log(topic, t_ns, js)
-                if ts[3]:
+                if ts.collected:
                     col.take(topic, t_ns, js)
         self.count += len(records)
         if self._fast is not None:
