@@ -62,6 +62,11 @@ def decode(topic: str, data: bytes, typ: type | None = None):
 DECODE_ERRORS = (msgspec.DecodeError, msgspec.ValidationError)
 
 
+def raw_encoder():
+    """The ``message -> bytes`` function :func:`encode` applies, for hot paths."""
+    return _ENC.encode
+
+
 def raw_decoder(topic: str):
     """The ``bytes -> message`` function :func:`decode` applies for ``topic``, for hot paths that
     decode many samples of one topic: it raises one of :data:`DECODE_ERRORS` where
@@ -89,4 +94,4 @@ def unpack_stamp(att) -> int | None:
     return _STAMP.unpack(b)[0]
 
 
-__all__ = ["DECODE_ERRORS", "DecodeError", "Msg", "decode", "encode", "pack_stamp", "raw_decoder", "roundtrip", "to_json", "topic_type", "unpack_stamp"]
+__all__ = ["DECODE_ERRORS", "DecodeError", "Msg", "decode", "encode", "pack_stamp", "raw_decoder", "raw_encoder", "roundtrip", "to_json", "topic_type", "unpack_stamp"]

@@ -25,6 +25,7 @@ thread; a :class:`Transport` carries their messages (:class:`LocalTransport` in 
 from __future__ import annotations
 
 import math
+import os
 import threading
 import time
 from dataclasses import dataclass, field
@@ -32,6 +33,9 @@ from dataclasses import dataclass, field
 from . import codec
 from .messages import NodeStatus, RunEvent
 from .node import Node
+from .schedule import Schedule, build_schedule
+
+_encode = codec.raw_encoder()
 
 
 def ticks_of(seconds: float, tick: float, what: str) -> int:
@@ -297,6 +301,10 @@ class Runner:
         self.need: dict[str, int] = {tp: 0 for tp, _, _ in self._ins}
         self.nmiss = 0
         self._prunes = 0
+        #: closed process (:meth:`ProcessEngine._run_closed`): (topic, its ring or None, topic
+        #: period, ring size) per input, and ``_csched`` the outputs per stamp; None otherwise
+        self._cgather: list | None = None
+        self._csched: tuple[int, list] | None = None
         self.prune()
 
     def bind(self, transport: Transport) -> None:
@@ -339,7 +347,10 @@ class Runner:
         return takes(s, pp, self.P, self.t)
 
     def missing(self) -> list[tuple[str, int]]:
-        """Inputs (topic, stamp) the next lockstep step still waits for."""
+        """Inputs (topic, stamp) the next lockstep step still waits for (none in a closed
+        process: its steps come in an order that has every input there)."""
+        if self._cgather is not None:
+            return []
         return [(tp, stamp_for(self.t, pp)) for tp, pp, b in self._ins if stamp_for(self.t, pp) not in b]
 
     def ready(self) -> bool:
@@ -378,6 +389,92 @@ class Runner:
                 keep = need[tp]
                 for s in [s for s in b if s < keep]:
                     del b[s]
+
+    # -- closed process (ProcessEngine._run_closed) ----------------------------------------
+    def close_over(self, rings: dict[str, list], depth: dict[str, int], put) -> None:
+        """Switch to the closed process's data path: inputs read from the topics' ``rings``
+        (``depth[topic]`` slots, slot ⌊s / pp⌋ mod depth holding (s, sample)), outputs written
+        to them and to the recorder's ``put`` (``LocalTransport.selected``: no selection of its
+        own) for the stamps it keeps. The samples already delivered (stamp 0) move to the rings."""
+        plan = self.plan
+        self._cgather = []
+        for tp, pp in self.in_periods.items():
+            ring = rings.get(tp) if pp is not None else None
+            self._cgather.append((tp, ring, pp, depth.get(tp, 1)))
+            if ring is not None:
+                for s, m in self.buf[tp].items():
+                    ring[(s // pp) % depth[tp]] = (s, m)
+                self.buf[tp].clear()
+        K, entries = self._sched
+        csched = []
+        for k in range(K):
+            s = k * self.P
+            row = []
+            for tp, pub in entries[k]:
+                if pub is None:  # a stamp no one uses
+                    row.append((tp, None, 1, 1, None, None))
+                    continue
+                users, rec = plan.stamp_users(tp, s)
+                ring = rings.get(tp) if users else None
+                row.append((tp, ring, plan.producers[tp][1], depth.get(tp, 1),
+                            codec.raw_decoder(tp) if ring is not None else None, put if rec else None))
+            csched.append(tuple(row))
+        self._csched = (K, csched)
+        self._publish = self._publish_closed
+
+    def gather_closed(self) -> dict:
+        """The next step's inputs, from the rings (:meth:`close_over`)."""
+        t = self.t
+        inputs = {}
+        for tp, ring, pp, R in self._cgather:
+            if ring is None:
+                inputs[tp] = None
+                continue
+            s = t - t % pp
+            e = ring[(s // pp) % R]
+            if e[0] != s:
+                raise self._lost(tp, s)
+            inputs[tp] = e[1]
+        return inputs
+
+    def _lost(self, topic: str, stamp: int) -> RuntimeError:
+        """The error of a closed process's step whose input sample is not in its ring: it was
+        dropped (malformed: it did not decode as its topic's type)."""
+        n = self.dropped.get(topic, 0)
+        return RuntimeError(f"node {self.node.name} takes {topic} @ {stamp * self.plan.tick:.3f} s, which "
+                            f"{self.plan.producers[topic][0]} published but was dropped as malformed "
+                            f"({n} sample(s) of {topic} dropped)")
+
+    def _publish_closed(self, outs: dict, stamp: int, prev: int | None = None) -> None:
+        """:meth:`_publish` of a closed process (lockstep: ``prev`` is ``stamp - P``): each output
+        due and used is encoded, decoded once into its topic's ring if a consumer takes that
+        stamp (the in-process bus's encode -> decode, as :class:`LocalTransport`), and handed
+        to the recorder if it keeps that stamp. A sample that does not decode is dropped and
+        counted at its consumers (whose step then fails naming it: :meth:`_lost`)."""
+        node = self.node
+        if node._events:
+            for ev in node.take_events():
+                self.engine.publish_event(ev, stamp)
+        K, rows = self._csched
+        for topic, ring, pp, R, dec, put in rows[(stamp // self.P) % K]:
+            msg = outs.get(topic)
+            if msg is None:
+                if topic not in outs:
+                    raise self._missing(topic, stamp)
+                continue
+            if dec is None and put is None:
+                continue
+            data = _encode(msg)
+            if ring is not None:
+                try:
+                    ring[(stamp // pp) % R] = (stamp, dec(data))
+                except codec.DECODE_ERRORS:
+                    for r in self.engine.by_topic.get(topic, ()):
+                        r.dropped[topic] = r.dropped.get(topic, 0) + 1
+            if put is not None:
+                put(topic, stamp, data)
+        if self._spor:
+            self._publish_sporadic(outs, stamp)
 
     # -- realtime ------------------------------------------------------------------------
     def gather_realtime(self, now: float) -> dict:
@@ -506,8 +603,12 @@ class ProcessEngine:
     """Runs the nodes of one process, in lockstep or realtime, single-threaded."""
 
     def __init__(self, nodes: list[Node], plan: Plan, transport: Transport, *, mode: str = "lockstep",
-                 rt_factor: float = 0.0, stop_after_settled: float = 0.0, status_interval: float = 0.5):
+                 rt_factor: float = 0.0, stop_after_settled: float = 0.0, status_interval: float = 0.5,
+                 closed: bool | None = None):
         self.mode = mode
+        #: run a closed process in its precomputed order (:meth:`_run_closed`); None: unless
+        #: the environment has ``BARLIFT_CLOSED_SCHEDULE=0``
+        self.closed = os.environ.get("BARLIFT_CLOSED_SCHEDULE", "1") != "0" if closed is None else closed
         self.plan = plan
         self.rt_factor = rt_factor
         self.stop_after_settled = stop_after_settled
@@ -712,7 +813,85 @@ class ProcessEngine:
         if self.abort_reason is not None:
             raise Abort(self.abort_reason)
 
+    def closed_schedule(self) -> Schedule | None:
+        """The precomputed step order (:mod:`barlift.bus.schedule`) when this process is closed
+        — lockstep, unpaced (no ``rt_factor``), every input that has a producer produced by a
+        node of this process, the in-memory bus as it is (:class:`LocalTransport`, neither its
+        ``publish`` nor its ``publisher`` replaced), every node's outputs tabulated — and
+        :attr:`closed` is on; else None (the order is then found at each step)."""
+        tr = type(self.transport)
+        if (not self.closed or self.mode == "realtime" or self.rt_factor > 0
+                or not issubclass(tr, LocalTransport) or tr.publish is not LocalTransport.publish
+                or tr.publisher is not LocalTransport.publisher):
+            return None
+        index = {r.node.name: i for i, r in enumerate(self.runners)}
+        inputs = []
+        for r in self.runners:
+            if r._sched is None:
+                return None
+            ins = []
+            for tp, pp in r.in_periods.items():
+                if pp is None:
+                    continue
+                j = index.get(self.plan.producers[tp][0])
+                if j is None:  # produced in another process
+                    return None
+                ins.append((j, pp, tp))
+            inputs.append(ins)
+        return build_schedule([r.P for r in self.runners], inputs, self.plan.end)
+
+    def _run_closed(self, sch: Schedule, on_progress) -> None:
+        """The lockstep loop of a closed process: the steps in the order ``sch`` gives (its
+        prefix, then its cycle over and over), each node's inputs read from the topics' rings
+        (:meth:`Runner.close_over`) — the same steps with the same inputs as
+        :meth:`_run_lockstep`, without its readiness counts, pruning and search for the next
+        node. The steps of a node past the end (which may move earlier: ``stop_after_settled``)
+        are skipped; the run ends when every node is done."""
+        tr = self.transport
+        put = tr.selected or tr.sink
+        rings = {tp: [(-1, None)] * sch.depth[tp] for r in self.runners for tp, pp in r.in_periods.items()
+                 if pp is not None}
+        for r in self.runners:
+            r.close_over(rings, sch.depth, put)
+        runners = self.runners
+        monotonic = time.monotonic
+        next_status = monotonic() + self.status_interval
+        end = self.plan.end
+        live = sum(not r.done for r in runners)
+        order = sch.prefix
+        while live:
+            for i in order:
+                r = runners[i]
+                if r.done:
+                    continue
+                r.step(r.gather_closed())
+                if self.plan.end != end:  # an event moved the end: some nodes may be done now
+                    end = self.plan.end
+                    live = sum(not x.done for x in runners)
+                elif r.done:
+                    live -= 1
+                if self.abort_reason is not None:
+                    raise Abort(self.abort_reason)
+                if not live:
+                    break
+                now = monotonic()
+                if now >= next_status:
+                    next_status = now + self.status_interval
+                    self.publish_status()
+                    if on_progress:
+                        on_progress(self)
+            if not sch.cycle:
+                break
+            order = sch.cycle
+        if live:
+            raise RuntimeError("the closed process's step order ended before its nodes did: "
+                               + ", ".join(f"{r.node.name} at t = {r.t * self.plan.tick:.3f} s" for r in runners if not r.done))
+
     def _run_lockstep(self, on_progress) -> None:
+        sch = self.closed_schedule()
+        if sch is not None:
+            self._run_closed(sch, on_progress)
+            return
         next_status = time.monotonic() + self.status_interval
         runners = self.runners
         lock = self.lock
