@@ -8,7 +8,9 @@ generation every 700 allocations and from time to time runs a full pass over eve
 object, the inherited heap included: measured on the paper run's recorder, ~20 % of its CPU
 time. :func:`freeze_heap` moves every object alive at the loop's start to the permanent
 generation (``gc.freeze``: never scanned again, and no page of a forked child is written to
-by a scan), so that the collector only looks at what the loop allocates. Reference cycles
+by a scan), so that the collector only looks at what the loop allocates. The worker zygote
+freezes its heap after its preload, before it forks the first worker, for the same reason:
+what every worker inherits is then neither scanned nor copied by the workers' start-up. Reference cycles
 made during the loop are still collected. A process that outlives its run (a campaign's Ray
 worker runs one variant after another in-process) calls :func:`thaw_heap` at the run's end:
 frozen objects are still freed by their reference counts, but frozen cycles (the engine and

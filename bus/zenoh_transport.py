@@ -297,7 +297,9 @@ class Barrier:
         self.heard: dict[str, set[str]] = {}
         self.lock = threading.Condition()
         self.sub = session.declare_subscriber(key(run_id, "_ctl/hello/*"), self._on_hello)
-        self.pub = session.declare_publisher(key(run_id, f"_ctl/hello/{me}"))
+        # never dropped (the last hello must reach everyone: :meth:`wait`)
+        self.pub = session.declare_publisher(key(run_id, f"_ctl/hello/{me}"),
+                                             congestion_control=zenoh.CongestionControl.BLOCK)
 
     def _on_hello(self, sample: zenoh.Sample) -> None:
         try:
@@ -336,12 +338,13 @@ class Barrier:
                 self.pub.put(_JSON.encode(heard))
                 sent, next_put = heard, now + self.PERIOD
             if self.complete():
-                # a few more rounds so that everyone else sees us complete too
-                for _ in range(3):
-                    time.sleep(0.02)
-                    with self.lock:
-                        heard = sorted(set(self.heard) | {self.me})
-                    self.pub.put(_JSON.encode(heard))
+                # Complete here means every other process reported hearing from everyone, us
+                # included: our hellos already reach each of them, so one more hello with the
+                # whole set (which the last one sent may lack: it grew since) tells them all
+                # that we heard everyone (a put is reliable on a link that is up).
+                with self.lock:
+                    heard = sorted(set(self.heard) | {self.me})
+                self.pub.put(_JSON.encode(heard))
                 return
             if abort is not None and abort():
                 raise RuntimeError("aborted while waiting for the other processes")

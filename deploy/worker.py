@@ -307,6 +307,9 @@ def zygote_main(plan_path: str) -> int:
         preload(plan_doc)
     except Exception:  # noqa: BLE001 - the workers redo it and report the error by node
         traceback.print_exc()
+    # what the workers inherit is frozen before the first fork: their collections then never
+    # scan it, nor write to (and so copy) its pages (bus/gcpolicy.py)
+    freeze_heap()
     out = sys.stdout
 
     def say(line: str) -> None:
