@@ -48,6 +48,7 @@ from msgspec import Meta
 from numba import njit
 
 from barlift.sims import frames
+from barlift.sims.diskmemo import disk_memo
 from barlift.sims.vehicle_state import STATE_VECTOR, STATE_VECTOR_SIZE
 
 # ----------------------------------------------------------------------------------------
@@ -574,6 +575,7 @@ def _aux_dict(aux) -> dict:
 # trim
 
 
+@disk_memo("xcell-trim", code=(__file__, frames.__file__), modules=("numpy", "scipy", "numba"), errors=(RuntimeError,))
 def trim(
     params: XCellParams,
     *,
