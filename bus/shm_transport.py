@@ -48,7 +48,7 @@ import select
 import struct
 import time
 
-from .codec import _STAMP
+from .codec import _STAMP, pack_stamp, raw_encoder
 from .zenoh_transport import ZenohTransport
 
 #: bytes of sample data per ring (each ordered pair of processes that exchange samples)
@@ -127,6 +127,8 @@ class Ring:
         :class:`BadRecord` (after dropping the unframeable rest) on corrupt framing."""
         words, cap, d = self.words, self.cap, self.data
         head, tail = words[0], words[8]
+        if head == tail:  # nothing: no store to the consumer's line the producer reads
+            return
         try:
             while tail != head:
                 pos = tail % cap
@@ -217,6 +219,7 @@ class ShmTransport(ZenohTransport):
                 self._out[dst] = (Ring(mv, off, cap), self._efds[dst])
             elif dst == me:
                 self._in.append(Ring(mv, off, cap))
+        self._in_words = [r.words for r in self._in]  # [0] head, [8] tail: poll's pending test
         self._poller = select.poll()
         self._poller.register(self._efd, select.POLLIN)
         self._topics: dict[bytes, str] = {}
@@ -228,6 +231,8 @@ class ShmTransport(ZenohTransport):
     def attach(self, engine) -> None:
         super().attach(engine)
         self._topics = {tp.encode(): tp for tp in engine.by_topic}
+        #: topic bytes -> (topic, its lockstep route in the engine) for the mailboxes' records
+        self._routes = {tb: (tp, engine._routes.get(tp)) for tb, tp in self._topics.items()}
 
     def _declare_inboxes(self, names: list[str]) -> None:
         # the Zenoh inboxes (samples from other hosts) wake the same eventfd as the mailboxes
@@ -277,6 +282,44 @@ class ShmTransport(ZenohTransport):
         return self.engine.plan.stamp_map(topic, fan)
 
     # -- data path -----------------------------------------------------------------------------
+    def publisher(self, topic: str):
+        """Lockstep: :meth:`ZenohTransport.publish` of a periodic output unrolled for ``topic``
+        (the hot path of every worker): encode, the local consumers
+        (:meth:`ProcessEngine._deliver_lockstep` over the topic's route), the stamp's users in
+        other processes (:meth:`_fan_map`: mailboxes, Zenoh inboxes) and the remote recorder
+        — the same calls in the same order, without the ones that would return at once.
+        Realtime, events, or a transport with its own ``publish`` or ``remote_needed``: the
+        general path."""
+        eng = self.engine
+        if (eng.mode == "realtime" or topic == "run/events" or not self.lockstep or self.remote_needed is not None
+                or type(self).publish is not ZenohTransport.publish or type(self)._put is not ShmTransport._put):
+            return super().publisher(topic)
+        encode, pack = raw_encoder(), pack_stamp
+        route = eng._routes.get(topic)
+        deliver = eng._deliver_lockstep
+        fan = self._fans.get(topic)
+        if fan is None:
+            fan = self._fans[topic] = self._fan_map(topic)
+        zput, record = ZenohTransport._put, self._record
+
+        def publish(stamp, msg):
+            data = encode(msg)
+            if route:
+                deliver(topic, stamp, data, route)
+            pubs, rec = fan(stamp)
+            att = None
+            for pub in pubs:
+                if type(pub) is _Port:
+                    pub.send(stamp, data)
+                else:
+                    if att is None:
+                        att = pack(stamp)
+                    zput(self, pub, data, att)
+            if rec:
+                record(topic, stamp, data)
+
+        return publish
+
     def _put(self, pub, data: bytes, att: bytes) -> None:
         if type(pub) is _Port:
             pub.put(data, att)
@@ -302,7 +345,7 @@ class ShmTransport(ZenohTransport):
         """Block on the eventfd (at most ``timeout`` s) unless samples are pending; deliver
         every pending sample (mailboxes, then Zenoh inboxes) to the engine."""
         self.end_step()
-        if not any(r.pending() for r in self._in) and (self._queue is None or self._queue.empty()):
+        if not any(w[0] != w[8] for w in self._in_words) and (self._queue is None or self._queue.empty()):
             if self._poller.poll(timeout * 1000.0):
                 try:
                     os.eventfd_read(self._efd)
@@ -329,13 +372,14 @@ class ShmTransport(ZenohTransport):
         if not recs:
             return
         self.stats["received"] += len(recs)
-        topics, deliver = self._topics, self.engine.deliver
+        routes, deliver = self._routes, self.engine._deliver_lockstep
         for tb, stamp, data in recs:
-            tp = topics.get(tb)
-            if tp is None:
+            r = routes.get(tb)
+            if r is None:
                 self._count_bad()
                 continue
-            deliver(tp, stamp, data)
+            if r[1]:  # a lockstep sample: ProcessEngine.deliver's own path for it
+                deliver(r[0], stamp, data, r[1])
 
     def _count_bad(self) -> None:
         self.stats["bad"] += 1
@@ -349,7 +393,7 @@ class ShmTransport(ZenohTransport):
             pass
         super().close()
         rings = [r for r, _ in self._out.values()] + self._in
-        self._out, self._in = {}, []
+        self._out, self._in, self._in_words = {}, [], []
         for r in rings:
             r.release()
         self._mv.release()
@@ -372,13 +416,18 @@ class _Port:
         self.limit = ring.max_sample(self.tb)
 
     def put(self, data: bytes, att: bytes) -> None:
+        self.send(_STAMP.unpack(att)[0], data, att)
+
+    def send(self, stamp: int, data: bytes, att: bytes | None = None) -> None:
+        """Write the sample stamped ``stamp`` to the mailbox (``att``: its Zenoh attachment,
+        made here if the sample must go over Zenoh)."""
         tr = self.tr
         if len(data) > self.limit:
             tr.stats["oversize"] += 1
+            att = att if att is not None else pack_stamp(stamp)
             for n in self.nodes:  # that process's consumers of the topic (each takes what it needs)
                 ZenohTransport._put(tr, tr._in_pub(n, self.topic), data, att)
             return
-        stamp = _STAMP.unpack(att)[0]
         ring = self.ring
         if not ring.try_put(self.tb, stamp, data):
             tr.stats["full_waits"] += 1
