@@ -813,6 +813,16 @@ class ProcessEngine:
         if self.abort_reason is not None:
             raise Abort(self.abort_reason)
 
+    def _status_due(self, now: float, next_status: float, on_progress) -> float:
+        """Publish every node's status (and report progress) if ``now`` (monotonic s) reached
+        ``next_status``; returns when the next one is due."""
+        if now < next_status:
+            return next_status
+        self.publish_status()
+        if on_progress:
+            on_progress(self)
+        return now + self.status_interval
+
     def closed_schedule(self) -> Schedule | None:
         """The precomputed step order (:mod:`barlift.bus.schedule`) when this process is closed
         — lockstep, unpaced (no ``rt_factor``), every input that has a producer produced by a
@@ -874,12 +884,7 @@ class ProcessEngine:
                     raise Abort(self.abort_reason)
                 if not live:
                     break
-                now = monotonic()
-                if now >= next_status:
-                    next_status = now + self.status_interval
-                    self.publish_status()
-                    if on_progress:
-                        on_progress(self)
+                next_status = self._status_due(monotonic(), next_status, on_progress)
             if not sch.cycle:
                 break
             order = sch.cycle
@@ -937,12 +942,7 @@ class ProcessEngine:
                 if end_step is not None:
                     end_step()
                 stepped = best
-            now = monotonic()
-            if now >= next_status:
-                next_status = now + self.status_interval
-                self.publish_status()
-                if on_progress:
-                    on_progress(self)
+            next_status = self._status_due(monotonic(), next_status, on_progress)
 
     def _run_realtime(self, on_progress) -> None:
         """Each node is released at its own due time: the step from t to t + P at wall time
@@ -974,12 +974,7 @@ class ProcessEngine:
             with self.cond:
                 inputs = r.gather_realtime(now - t0)
             r.step(inputs, n)
-            mono = time.monotonic()
-            if mono >= next_status:
-                next_status = mono + self.status_interval
-                self.publish_status()
-                if on_progress:
-                    on_progress(self)
+            next_status = self._status_due(time.monotonic(), next_status, on_progress)
 
     def close(self) -> None:
         for r in self.runners:
