@@ -108,6 +108,15 @@ def test_depth_and_cycle_of_a_fast_source_and_a_slow_sink(order):
     assert sorted(sch.cycle) == sorted([src] * 10 + [snk])
 
 
+def test_an_order_that_does_not_repeat_soon_enough_is_left_to_the_engine():
+    """Periods of 7 and 11 ticks repeat every 77 ticks (18 steps); with room for fewer steps
+    than that, no order is computed (the engine then finds each step at run time)."""
+    inputs = [[], [(0, 7, "x")]]
+    assert build_schedule([7, 11], inputs, end=10**6, max_steps=10) is None
+    sch = build_schedule([7, 11], inputs, end=10**6)
+    assert sch.cycle.count(0) == 11 and sch.cycle.count(1) == 7
+
+
 @pytest.mark.parametrize("order", [("src", "sink"), ("sink", "src")])
 @pytest.mark.parametrize("periods", [{"src": 0.001, "sink": 0.01}, {"src": 0.01, "sink": 0.001},
                                      {"src": 0.003, "sink": 0.007}])
