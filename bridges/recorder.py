@@ -509,6 +509,19 @@ class RecorderProcess:
         if len(buf) >= self.BATCH:
             self._send()
 
+    def put_selected_many(self, items: list) -> None:
+        """:meth:`put_selected` of every ``(topic, stamp, data)`` of ``items``, in their order
+        (the in-process engine hands its recorded samples over a step's worth at a time)."""
+        if self.closed or not items:
+            return
+        for tp, _, data in items:
+            if tp == "controller/status":
+                self._status = data
+        buf = self._buf
+        buf.extend(items)
+        if len(buf) >= self.BATCH:
+            self._send()
+
     def _send(self) -> None:
         if self._buf:
             batch, self._buf = self._buf, []

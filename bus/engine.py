@@ -215,12 +215,15 @@ class Transport:
 class LocalTransport(Transport):
     """In-memory bus: same semantics as Zenoh (encode → decode, validation, drop and count)."""
 
-    def __init__(self, sink=None, selected=None):
+    def __init__(self, sink=None, selected=None, selected_many=None):
         #: optional callable(topic, stamp, data_bytes) — the recorder
         self.sink = sink
         #: optional: the same recorder without its own selection (``put_selected``), for the
         #: samples :meth:`publisher` already found recorded by the same rule
         self.selected = selected
+        #: optional: ``selected`` of a list of (topic, stamp, data) at once (``put_selected_many``:
+        #: a closed process hands its recorded samples over in batches)
+        self.selected_many = selected_many
 
     def publish(self, topic, stamp, msg, periodic):
         data = codec.encode(msg)
@@ -391,12 +394,13 @@ class Runner:
                     del b[s]
 
     # -- closed process (ProcessEngine._run_closed) ----------------------------------------
-    def close_over(self, rings: dict[str, list], depth: dict[str, int], put) -> None:
+    def close_over(self, rings: dict[str, list], depth: dict[str, int], record) -> None:
         """Switch to the closed process's data path: inputs read from the topics' ``rings``
         (``depth[topic]`` slots, slot ⌊s / pp⌋ mod depth holding (s, sample)), outputs written
-        to them and to the recorder's ``put`` (``LocalTransport.selected``: no selection of its
-        own) for the stamps it keeps. The samples already delivered (stamp 0) move to the rings."""
+        to them and, for the stamps the recorder keeps, ``record((topic, stamp, data))`` (None:
+        no recorder). The samples already delivered (stamp 0) move to the rings."""
         plan = self.plan
+        self._record = record
         self._cgather = []
         for tp, pp in self.in_periods.items():
             ring = rings.get(tp) if pp is not None else None
@@ -412,12 +416,12 @@ class Runner:
             row = []
             for tp, pub in entries[k]:
                 if pub is None:  # a stamp no one uses
-                    row.append((tp, None, 1, 1, None, None))
+                    row.append((tp, None, 1, 1, None, False))
                     continue
                 users, rec = plan.stamp_users(tp, s)
                 ring = rings.get(tp) if users else None
                 row.append((tp, ring, plan.producers[tp][1], depth.get(tp, 1),
-                            codec.raw_decoder(tp) if ring is not None else None, put if rec else None))
+                            codec.raw_decoder(tp) if ring is not None else None, rec and record is not None))
             csched.append(tuple(row))
         self._csched = (K, csched)
         self._publish = self._publish_closed
@@ -456,13 +460,13 @@ class Runner:
             for ev in node.take_events():
                 self.engine.publish_event(ev, stamp)
         K, rows = self._csched
-        for topic, ring, pp, R, dec, put in rows[(stamp // self.P) % K]:
+        for topic, ring, pp, R, dec, rec in rows[(stamp // self.P) % K]:
             msg = outs.get(topic)
             if msg is None:
                 if topic not in outs:
                     raise self._missing(topic, stamp)
                 continue
-            if dec is None and put is None:
+            if dec is None and not rec:
                 continue
             data = _encode(msg)
             if ring is not None:
@@ -471,8 +475,8 @@ class Runner:
                 except codec.DECODE_ERRORS:
                     for r in self.engine.by_topic.get(topic, ()):
                         r.dropped[topic] = r.dropped.get(topic, 0) + 1
-            if put is not None:
-                put(topic, stamp, data)
+            if rec:
+                self._record((topic, stamp, data))
         if self._spor:
             self._publish_sporadic(outs, stamp)
 
@@ -856,14 +860,34 @@ class ProcessEngine:
         (:meth:`Runner.close_over`) — the same steps with the same inputs as
         :meth:`_run_lockstep`, without its readiness counts, pruning and search for the next
         node. The steps of a node past the end (which may move earlier: ``stop_after_settled``)
-        are skipped; the run ends when every node is done."""
+        are skipped; the run ends when every node is done. The samples the recorder keeps go
+        to it :attr:`HAND_OFF` at a time (``LocalTransport.selected_many``), and all of them
+        before each status, at the end, and when a step fails or the run is aborted."""
         tr = self.transport
-        put = tr.selected or tr.sink
+        many = tr.selected_many
+        pending: list = []  # recorded samples not yet handed to the recorder (``many``)
+        if many is not None:
+            record = pending.append
+        else:
+            put = tr.selected or tr.sink
+            record = None if put is None else (lambda item: put(*item))
         rings = {tp: [(-1, None)] * sch.depth[tp] for r in self.runners for tp, pp in r.in_periods.items()
                  if pp is not None}
         for r in self.runners:
-            r.close_over(rings, sch.depth, put)
+            r.close_over(rings, sch.depth, record)
+        try:
+            self._closed_loop(sch, on_progress, pending, many)
+        finally:
+            if pending:  # what the run recorded, also when a step failed or the run was aborted
+                many(pending)
+
+    #: recorded samples a closed process hands to the recorder at once
+    HAND_OFF = 256
+
+    def _closed_loop(self, sch: Schedule, on_progress, pending: list, many) -> None:
+        """:meth:`_run_closed`'s loop (``pending``: recorded samples not yet handed over)."""
         runners = self.runners
+        hand_off = self.HAND_OFF
         monotonic = time.monotonic
         next_status = monotonic() + self.status_interval
         end = self.plan.end
@@ -875,6 +899,9 @@ class ProcessEngine:
                 if r.done:
                     continue
                 r.step(r.gather_closed())
+                if len(pending) >= hand_off:
+                    many(pending)
+                    pending.clear()
                 if self.plan.end != end:  # an event moved the end: some nodes may be done now
                     end = self.plan.end
                     live = sum(not x.done for x in runners)
@@ -884,7 +911,12 @@ class ProcessEngine:
                     raise Abort(self.abort_reason)
                 if not live:
                     break
-                next_status = self._status_due(monotonic(), next_status, on_progress)
+                now = monotonic()
+                if now >= next_status:
+                    if pending:  # the samples before the status, as they were made
+                        many(pending)
+                        pending.clear()
+                    next_status = self._status_due(now, next_status, on_progress)
             if not sch.cycle:
                 break
             order = sch.cycle

@@ -526,7 +526,8 @@ class Launcher:
         """All nodes in this process: the engine runs in a thread of its own, this thread
         supervises it (stop requests, the watchdog of hung and stalled nodes, progress)."""
         sink = self.recorder.put if self.recorder else None
-        transport = LocalTransport(sink=sink, selected=getattr(self.recorder, "put_selected", None))
+        transport = LocalTransport(sink=sink, selected=getattr(self.recorder, "put_selected", None),
+                                   selected_many=getattr(self.recorder, "put_selected_many", None))
         engine = ProcessEngine(list(self.nodes.values()), self.plan, transport, mode=self.mode,
                                rt_factor=self.rt_factor, stop_after_settled=self.sc.run.stop_after_settled)
         engine.on_event = self._on_event
