@@ -75,16 +75,20 @@ def run_once(overrides: list[str], inproc: bool, record: str, time_recorder: boo
         def open_timed():
             opened()
             r = la.recorder
-            # the in-process bus hands the samples it found recorded to put_selected (put ends there too)
-            name = "put_selected" if hasattr(r, "put_selected") else "put"
-            put = getattr(r, name)
+            # the in-process bus hands the samples it found recorded to put_selected_many (a
+            # batch at a time) or put_selected (put ends there too)
+            for name in ("put_selected_many", "put_selected", "put"):
+                if hasattr(r, name):
+                    put = getattr(r, name)
 
-            def timed(topic, stamp, data):
-                t0 = time.perf_counter()
-                put(topic, stamp, data)
-                rec_time[0] += time.perf_counter() - t0
+                    def timed(*a, put=put):
+                        t0 = time.perf_counter()
+                        put(*a)
+                        rec_time[0] += time.perf_counter() - t0
 
-            setattr(r, name, timed)
+                    setattr(r, name, timed)
+                    if name != "put_selected_many":
+                        break
 
         la._open_recorder = open_timed
     if inproc:
