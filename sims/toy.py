@@ -10,7 +10,6 @@ input to its output (chains for bus benchmarks).
 from __future__ import annotations
 
 import numpy as np
-from scipy.linalg import expm
 
 from barlift.bus.messages import ToyForce, ToyState
 from barlift.bus.messages import ToyProbe as ProbeMsg
@@ -20,6 +19,8 @@ from barlift.bus.node import Node
 def zoh(m: float, c: float, k: float, dt: float) -> tuple[np.ndarray, np.ndarray]:
     """Exact discretisation (Φ (2,2), Γ (2,)) of m ẍ + c ẋ + k x = f over dt (s), f held."""
     a = np.array([[0.0, 1.0, 0.0], [-k / m, -c / m, 1.0 / m], [0.0, 0.0, 0.0]])
+    from scipy.linalg import expm  # here: only the toy plant needs it (0.1–0.2 s to import)
+
     e = expm(a * dt)
     return e[:2, :2], e[:2, 2]
 

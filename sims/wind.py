@@ -35,7 +35,6 @@ from typing import Annotated, Literal
 import msgspec
 import numba
 import numpy as np
-import scipy.linalg
 from msgspec import Meta
 
 Vec3 = Annotated[list[float], Meta(min_length=3, max_length=3, description="3-vector, world ENU")]
@@ -157,6 +156,8 @@ def _bbt(B: np.ndarray, n: int) -> np.ndarray:
 
 def stationary_covariance(A: np.ndarray, B: np.ndarray, q: float = NOISE_INTENSITY) -> np.ndarray:
     """P (n, n) solving A P + P Aᵀ + q B Bᵀ = 0 (B (n,) or (n, m))."""
+    import scipy.linalg  # here: only turbulence needs it, and it takes 0.1–0.2 s to import
+
     return scipy.linalg.solve_continuous_lyapunov(A, -q * _bbt(B, A.shape[0]))
 
 
@@ -170,6 +171,8 @@ def discretize(A: np.ndarray, B: np.ndarray, dt: float, q: float = NOISE_INTENSI
     M[:n, :n] = -A
     M[:n, n:] = q * _bbt(B, n)
     M[n:, n:] = A.T
+    import scipy.linalg
+
     E = scipy.linalg.expm(M * dt)
     Ad = E[n:, n:].T
     Qd = Ad @ E[:n, n:]
@@ -212,6 +215,8 @@ class DrydenTurbulence:
         self.sigma, self.length = dryden_scales(params)
         V = params.airspeed
         blocks = [dryden_state_space(self.sigma[c], self.length[c], V, lateral=c > 0) for c in range(3)]
+        import scipy.linalg
+
         self._A = scipy.linalg.block_diag(*[b[0] for b in blocks])
         self._B = scipy.linalg.block_diag(*[b[1][:, None] for b in blocks])  # (5, 3)
         m = self._A.shape[0]
