@@ -158,6 +158,31 @@ def test_a_malformed_sample_fails_the_closed_run_naming_it():
     assert eng.runners[1].dropped == {"toy/force": 1}
 
 
+def test_a_failing_step_still_hands_every_recorded_sample_over():
+    """The source fails in its step to t = 0.5 s. The recorder gets every sample made before
+    it — those of the last batch too, which the failure cut short (ProcessEngine._run_closed
+    hands them over a batch at a time)."""
+
+    class Failing(Source):
+        def step(self, t, dt, inputs):
+            if abs(self.t_out - 0.5) < 1e-9:
+                raise RuntimeError("source failed")
+            return super().step(t, dt, inputs)
+
+    got: list = []
+    nodes = {"src": Failing("src", None, {}), "sink": Sink("sink", None, {})}
+    plan = Plan.build(nodes, {"src": 0.001, "sink": 0.01}, 0.001, 1.0)
+    plan.set_recording(0.0, {}, [])
+    tr = LocalTransport(sink=lambda *a: got.append(a), selected=lambda *a: got.append(a), selected_many=got.extend)
+    eng = ProcessEngine([nodes["src"], nodes["sink"]], plan, tr, closed=True)
+    with pytest.raises(RuntimeError, match="source failed"):
+        eng.run()
+    stamps = {tp: sorted(s for t, s, _ in got if t == tp) for tp in ("toy/force", "toy/state")}
+    assert stamps["toy/force"] == list(range(0, 500))
+    # the sink's step from 0.49 s (force @ 0.49) comes before the source's from 0.499 s
+    assert stamps["toy/state"] == list(range(0, 501, 10))
+
+
 def test_a_process_with_inputs_from_elsewhere_is_not_closed():
     """The sink alone (its producer is in another process): no precomputed order."""
     src, snk = Source("src", None, {}), Sink("sink", None, {})
