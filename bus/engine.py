@@ -570,6 +570,8 @@ class Runner:
         w0 = self.step_started = time.perf_counter()
         outs = n.step(t_prev * tick, P * periods * tick, inputs)
         self.step_started = None
+        if self.engine.abort_reason is not None:  # aborted while inside the step (a hung node the
+            raise Abort(self.engine.abort_reason)  # run was stopped for): its outputs are not the run's
         w = time.perf_counter() - w0
         self.wall_total += w
         if w > self.wall_max:
@@ -639,6 +641,11 @@ class ProcessEngine:
         self.started_at: float | None = None
         self.events: list[RunEvent] = []
         self.on_event = None  # callable(RunEvent) for the launcher
+        #: closed process: (recorded samples not yet handed over, the recorder's put_selected_many),
+        #: how many of them a supervising thread already handed over, and the lock of both
+        self._pending: tuple[list, object] | None = None
+        self._handed = 0
+        self._hand_lock = threading.Lock()
         transport.attach(self)
         for r in self.runners:
             r.bind(transport)
@@ -868,6 +875,7 @@ class ProcessEngine:
         pending: list = []  # recorded samples not yet handed to the recorder (``many``)
         if many is not None:
             record = pending.append
+            self._pending = (pending, many)
         else:
             put = tr.selected or tr.sink
             record = None if put is None else (lambda item: put(*item))
@@ -876,15 +884,39 @@ class ProcessEngine:
         for r in self.runners:
             r.close_over(rings, sch.depth, record)
         try:
-            self._closed_loop(sch, on_progress, pending, many)
-        finally:
-            if pending:  # what the run recorded, also when a step failed or the run was aborted
-                many(pending)
+            self._closed_loop(sch, on_progress, pending)
+        finally:  # what the run recorded, also when a step failed or the run was aborted
+            self._hand_off()
 
     #: recorded samples a closed process hands to the recorder at once
     HAND_OFF = 256
 
-    def _closed_loop(self, sch: Schedule, on_progress, pending: list, many) -> None:
+    def _hand_off(self) -> None:
+        """Hand the recorded samples not yet handed over to the recorder (the engine thread)."""
+        if self._pending is None:
+            return
+        pending, many = self._pending
+        with self._hand_lock:
+            if len(pending) > self._handed:
+                many(pending[self._handed:] if self._handed else pending)
+            pending.clear()
+            self._handed = 0
+
+    def hand_off_pending(self) -> None:
+        """For a supervising thread, when the engine thread is stuck inside a node's step (a hung
+        node: it may never come back to hand over what it recorded before): hand the recorder
+        the samples recorded so far. The engine thread only appends to the list without the lock
+        (atomic); what is handed here is not handed again."""
+        if self._pending is None:
+            return
+        pending, many = self._pending
+        with self._hand_lock:
+            n = len(pending)
+            if n > self._handed:
+                many(pending[self._handed:n])
+                self._handed = n
+
+    def _closed_loop(self, sch: Schedule, on_progress, pending: list) -> None:
         """:meth:`_run_closed`'s loop (``pending``: recorded samples not yet handed over)."""
         runners = self.runners
         hand_off = self.HAND_OFF
@@ -900,8 +932,7 @@ class ProcessEngine:
                     continue
                 r.step(r.gather_closed())
                 if len(pending) >= hand_off:
-                    many(pending)
-                    pending.clear()
+                    self._hand_off()
                 if self.plan.end != end:  # an event moved the end: some nodes may be done now
                     end = self.plan.end
                     live = sum(not x.done for x in runners)
@@ -913,9 +944,7 @@ class ProcessEngine:
                     break
                 now = monotonic()
                 if now >= next_status:
-                    if pending:  # the samples before the status, as they were made
-                        many(pending)
-                        pending.clear()
+                    self._hand_off()  # the samples before the status, as they were made
                     next_status = self._status_due(now, next_status, on_progress)
             if not sch.cycle:
                 break

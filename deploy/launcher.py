@@ -563,6 +563,7 @@ class Launcher:
                     if verdict:
                         detected = time.time()
                         engine.abort(verdict)
+                        engine.hand_off_pending()  # its thread may never leave the hung step
                         self._record_loss(dog.culprits, verdict, engine.progress())
                         return RunResult(False, verdict, sim_time=engine.progress(), lost=list(dog.culprits),
                                          detected_at=detected)
