@@ -14,7 +14,7 @@ from __future__ import annotations
 import pytest
 
 from barlift.bridges.mcapio import deterministic_view
-from barlift.bus.engine import LocalTransport, Plan, ProcessEngine, Runner
+from barlift.bus.engine import Abort, LocalTransport, Plan, ProcessEngine, Runner
 from barlift.bus.messages import ToyForce, ToyState
 from barlift.bus.node import Node
 from barlift.bus.schedule import build_schedule
@@ -181,6 +181,42 @@ def test_a_failing_step_still_hands_every_recorded_sample_over():
     assert stamps["toy/force"] == list(range(0, 500))
     # the sink's step from 0.49 s (force @ 0.49) comes before the source's from 0.499 s
     assert stamps["toy/state"] == list(range(0, 501, 10))
+
+
+def test_a_supervisor_hands_over_what_a_stuck_process_recorded():
+    """The source blocks inside its step to t = 0.5 s (a hung node whose thread may never come
+    back). The supervising thread hands the recorder every sample made before it
+    (ProcessEngine.hand_off_pending); when the step does return, after the abort, its outputs
+    are not published and nothing is handed over twice."""
+    import threading
+
+    gate, inside = threading.Event(), threading.Event()
+
+    class Stuck(Source):
+        def step(self, t, dt, inputs):
+            if abs(self.t_out - 0.5) < 1e-9:
+                inside.set()
+                gate.wait(30.0)
+            return super().step(t, dt, inputs)
+
+    got: list = []
+    nodes = {"src": Stuck("src", None, {}), "sink": Sink("sink", None, {})}
+    plan = Plan.build(nodes, {"src": 0.001, "sink": 0.01}, 0.001, 1.0)
+    plan.set_recording(0.0, {}, [])
+    tr = LocalTransport(sink=lambda *a: got.append(a), selected=lambda *a: got.append(a), selected_many=got.extend)
+    eng = ProcessEngine([nodes["src"], nodes["sink"]], plan, tr, closed=True)
+    errors: list = []
+    th = threading.Thread(target=lambda: errors.append(pytest.raises(Abort, eng.run).value), daemon=True)
+    th.start()
+    assert inside.wait(30.0)
+    eng.abort("node src hung")
+    eng.hand_off_pending()
+    forces = sorted(s for t, s, _ in got if t == "toy/force")
+    assert forces == list(range(0, 500))  # every one before the hang, the last batch too
+    gate.set()
+    th.join(30.0)
+    assert "node src hung" in str(errors[0])
+    assert sorted(s for t, s, _ in got if t == "toy/force") == forces  # no more, none twice
 
 
 def test_a_process_with_inputs_from_elsewhere_is_not_closed():
