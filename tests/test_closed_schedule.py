@@ -74,6 +74,17 @@ def engine(order: tuple[str, ...], periods: dict[str, float], duration: float, c
                          stop_after_settled=params.get("stop_after", 0.0))
 
 
+def recorded_engine(source_cls) -> tuple[ProcessEngine, list]:
+    """A closed process of ``source_cls`` (1 ms) and a sink (10 ms) over 1 s, every sample
+    recorded; the list the recorder's three entry points append (topic, stamp, data) to."""
+    got: list = []
+    nodes = {"src": source_cls("src", None, {}), "sink": Sink("sink", None, {})}
+    plan = Plan.build(nodes, {"src": 0.001, "sink": 0.01}, 0.001, 1.0)
+    plan.set_recording(0.0, {}, [])
+    tr = LocalTransport(sink=lambda *a: got.append(a), selected=lambda *a: got.append(a), selected_many=got.extend)
+    return ProcessEngine([nodes["src"], nodes["sink"]], plan, tr, closed=True), got
+
+
 def step_log(eng: ProcessEngine) -> list[tuple[str, int]]:
     """Run ``eng``; the (node, stamp) of every step in the order they ran."""
     log = []
@@ -169,12 +180,7 @@ def test_a_failing_step_still_hands_every_recorded_sample_over():
                 raise RuntimeError("source failed")
             return super().step(t, dt, inputs)
 
-    got: list = []
-    nodes = {"src": Failing("src", None, {}), "sink": Sink("sink", None, {})}
-    plan = Plan.build(nodes, {"src": 0.001, "sink": 0.01}, 0.001, 1.0)
-    plan.set_recording(0.0, {}, [])
-    tr = LocalTransport(sink=lambda *a: got.append(a), selected=lambda *a: got.append(a), selected_many=got.extend)
-    eng = ProcessEngine([nodes["src"], nodes["sink"]], plan, tr, closed=True)
+    eng, got = recorded_engine(Failing)
     with pytest.raises(RuntimeError, match="source failed"):
         eng.run()
     stamps = {tp: sorted(s for t, s, _ in got if t == tp) for tp in ("toy/force", "toy/state")}
@@ -199,12 +205,7 @@ def test_a_supervisor_hands_over_what_a_stuck_process_recorded():
                 gate.wait(30.0)
             return super().step(t, dt, inputs)
 
-    got: list = []
-    nodes = {"src": Stuck("src", None, {}), "sink": Sink("sink", None, {})}
-    plan = Plan.build(nodes, {"src": 0.001, "sink": 0.01}, 0.001, 1.0)
-    plan.set_recording(0.0, {}, [])
-    tr = LocalTransport(sink=lambda *a: got.append(a), selected=lambda *a: got.append(a), selected_many=got.extend)
-    eng = ProcessEngine([nodes["src"], nodes["sink"]], plan, tr, closed=True)
+    eng, got = recorded_engine(Stuck)
     errors: list = []
     th = threading.Thread(target=lambda: errors.append(pytest.raises(Abort, eng.run).value), daemon=True)
     th.start()
