@@ -500,18 +500,11 @@ class RecorderProcess:
     def put_selected(self, topic: str, stamp: int | None, data: bytes) -> None:
         """:meth:`put` of a sample the caller found recorded by the same rule (the in-process
         bus: :meth:`barlift.bus.engine.LocalTransport.publisher`)."""
-        if self.closed:
-            return
-        if topic == "controller/status":
-            self._status = data
-        buf = self._buf
-        buf.append((topic, stamp, data))
-        if len(buf) >= self.BATCH:
-            self._send()
+        self.put_selected_many(((topic, stamp, data),))
 
-    def put_selected_many(self, items: list) -> None:
+    def put_selected_many(self, items) -> None:
         """:meth:`put_selected` of every ``(topic, stamp, data)`` of ``items``, in their order
-        (the in-process engine hands its recorded samples over a step's worth at a time)."""
+        (a closed in-process engine hands its recorded samples over ``HAND_OFF`` at a time)."""
         if self.closed or not items:
             return
         for tp, _, data in items:

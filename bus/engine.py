@@ -892,21 +892,16 @@ class ProcessEngine:
     HAND_OFF = 256
 
     def _hand_off(self) -> None:
-        """Hand the recorded samples not yet handed over to the recorder (the engine thread)."""
-        if self._pending is None:
-            return
-        pending, many = self._pending
-        with self._hand_lock:
-            if len(pending) > self._handed:
-                many(pending[self._handed:] if self._handed else pending)
-            pending.clear()
-            self._handed = 0
+        """Hand the recorded samples not yet handed over to the recorder, and empty the list
+        (the engine thread)."""
+        self.hand_off_pending(empty=True)
 
-    def hand_off_pending(self) -> None:
-        """For a supervising thread, when the engine thread is stuck inside a node's step (a hung
-        node: it may never come back to hand over what it recorded before): hand the recorder
-        the samples recorded so far. The engine thread only appends to the list without the lock
-        (atomic); what is handed here is not handed again."""
+    def hand_off_pending(self, empty: bool = False) -> None:
+        """Hand the recorder the recorded samples not yet handed over. A supervising thread
+        calls it when the engine thread is stuck inside a node's step (a hung node: it may never
+        come back to hand over what it recorded before); the engine thread only appends to the
+        list without the lock (atomic), and what is handed here is not handed again.
+        ``empty``: also empty the list (only the engine thread, which appends to it, may)."""
         if self._pending is None:
             return
         pending, many = self._pending
@@ -914,7 +909,10 @@ class ProcessEngine:
             n = len(pending)
             if n > self._handed:
                 many(pending[self._handed:n])
-                self._handed = n
+            if empty:
+                pending.clear()
+                n = 0
+            self._handed = n
 
     def _closed_loop(self, sch: Schedule, on_progress, pending: list) -> None:
         """:meth:`_run_closed`'s loop (``pending``: recorded samples not yet handed over)."""
